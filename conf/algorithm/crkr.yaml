@@ -1,0 +1,9 @@
+# Cost-regularized kernel regression (Kober et al. 2010), linear kernel as in the paper.
+learner:
+  _target_: gpreps.crkr.CrKR
+  lam: 0.5
+source:
+  _target_: gpreps.sources.RealEpisodes
+  window: 60
+initial_episodes: 20
+episodes_per_update: 20

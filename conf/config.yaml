@@ -1,0 +1,26 @@
+# gpreps-train: compose one option per group, e.g. `gpreps-train task=cannon algorithm=reps seed=0`.
+defaults:
+  - task: cannon
+  - algorithm: reps
+  - logger: tensorboard
+  - _self_
+
+seed: 0
+
+trainer:
+  max_episodes: 400      # budget of real episodes
+  eval_every: 1          # evaluate the policy mean every this many updates
+  progress: true         # progress bar over real episodes
+
+hydra:
+  run:
+    dir: outputs/${hydra:runtime.choices.task}/${hydra:runtime.choices.algorithm}/seed${seed}_${now:%Y%m%d-%H%M%S}
+  sweep:
+    dir: multirun/${now:%Y%m%d-%H%M%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false
+    config:
+      override_dirname:
+        kv_sep: "="
+        item_sep: ","

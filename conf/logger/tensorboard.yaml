@@ -1,0 +1,2 @@
+_target_: gpreps.logging.TensorBoardLogger
+subdir: tb

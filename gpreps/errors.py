@@ -1,0 +1,39 @@
+"""Typed errors. Every error names the offending value and what was expected."""
+
+from __future__ import annotations
+
+
+class GPREPSError(Exception):
+    """Base class of every error gpreps raises on purpose."""
+
+
+class ConfigError(GPREPSError, ValueError):
+    """A configuration value is out of range or malformed (raised before any episode runs)."""
+
+
+class ShapeError(GPREPSError, ValueError):
+    """A tensor has the wrong shape."""
+
+
+class StoreError(GPREPSError, RuntimeError):
+    """An episode file, manifest or checkpoint is corrupt, truncated or foreign."""
+
+
+class ModelFitError(GPREPSError, RuntimeError):
+    """A forward model could not be fitted (names the node)."""
+
+
+def check_shape(name: str, tensor, shape: tuple) -> None:
+    """Raise ShapeError unless ``tensor.shape`` matches ``shape`` (``None`` = any size)."""
+    actual = tuple(tensor.shape)
+    if len(actual) != len(shape) or any(e is not None and a != e for a, e in zip(actual, shape)):
+        want = "(" + ", ".join("*" if e is None else str(e) for e in shape) + ")"
+        raise ShapeError(f"{name} has shape {actual}, expected {want}")
+
+
+def check_positive(name: str, value, *, allow_zero: bool = False) -> None:
+    """Raise ConfigError unless ``value`` is > 0 (or >= 0 with ``allow_zero``)."""
+    ok = value >= 0 if allow_zero else value > 0
+    if not ok:
+        rng = ">= 0" if allow_zero else "> 0"
+        raise ConfigError(f"{name}={value!r} is out of range: it must be {rng}")

@@ -1,0 +1,119 @@
+"""Where the (s, omega, R) samples of a policy update come from.
+
+Every algorithm of the paper shares the Trainer's loop; they differ only in the sample source:
+
+========================  ==============================================================
+``reps``                  :class:`RealEpisodes` — the real episodes only (a recent window)
+``reps_extra_context``    :class:`ExtraContext` — real outcomes re-scored for many contexts
+``gpreps``                :class:`gpreps.sampler.ModelRollouts` — learned forward models
+``gp_direct``             :class:`gpreps.sampler.GPDirect` — a GP on R(s, omega)
+========================  ==============================================================
+
+A source must override :meth:`SampleSource.samples`; it may keep state (``state_dict``), but the
+Trainer refits anything learned from the store on resume, so most sources need none.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+
+import torch
+
+from gpreps.data import Episode
+from gpreps.errors import ConfigError, check_positive
+from gpreps.tasks.base import Task
+
+
+@dataclass
+class SampleSet:
+    """Samples for one update: ``contexts (N, C)``, ``omegas (N, W)``, ``returns (N,)``."""
+
+    contexts: torch.Tensor
+    omegas: torch.Tensor
+    returns: torch.Tensor
+    info: dict[str, float] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.returns.shape[0])
+
+
+def stack_outcomes(episodes: list[Episode]) -> dict[str, torch.Tensor]:
+    """Stack the episodes' outcome dicts into one batched dict ``(N, ...)``."""
+    keys = episodes[0].outcome.keys()
+    return {k: torch.stack([e.outcome[k] for e in episodes]) for k in keys}
+
+
+class SampleSource(ABC):
+    """Base class. Must override ``samples``; may override ``state_dict``/``load_state_dict``."""
+
+    @abstractmethod
+    def samples(
+        self, episodes: list[Episode], policy, task: Task, generator: torch.Generator
+    ) -> SampleSet:
+        """Build the update's sample set from the usable real ``episodes`` and the ``policy``."""
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:  # noqa: B027 - optional hook
+        pass
+
+
+class RealEpisodes(SampleSource):
+    """Model-free REPS: the ``window`` most recent real episodes (``None``: all of them)."""
+
+    def __init__(self, window: int | None = None) -> None:
+        if window is not None:
+            check_positive("algorithm.source.window", window)
+        self.window = window
+
+    def recent(self, episodes: list[Episode]) -> list[Episode]:
+        return episodes[-self.window :] if self.window else list(episodes)
+
+    def samples(self, episodes, policy, task, generator) -> SampleSet:
+        recent = self.recent(episodes)
+        return SampleSet(
+            contexts=torch.stack([e.context for e in recent]),
+            omegas=torch.stack([e.omega for e in recent]),
+            returns=torch.tensor([e.reward for e in recent], dtype=torch.float64),
+            info={"samples": float(len(recent))},
+        )
+
+
+class ExtraContext(RealEpisodes):
+    """REPS + extra context: each real outcome re-scored with the known reward for
+    ``contexts_per_episode`` contexts drawn from mu(s) (plus its own context).
+
+    Valid only where the outcome does not depend on the context (``task.outcome_depends_on_context``
+    is False), e.g. a throw does not know its target.
+    """
+
+    def __init__(self, window: int | None = None, contexts_per_episode: int = 10) -> None:
+        super().__init__(window)
+        check_positive("algorithm.source.contexts_per_episode", contexts_per_episode)
+        self.contexts_per_episode = int(contexts_per_episode)
+
+    def samples(self, episodes, policy, task, generator) -> SampleSet:
+        if task.outcome_depends_on_context:
+            raise ConfigError(
+                f"algorithm reps_extra_context needs an outcome that does not depend on the "
+                f"context, but task {type(task).__name__} has outcome_depends_on_context=True"
+            )
+        recent = self.recent(episodes)
+        n, k = len(recent), self.contexts_per_episode
+        outcome = stack_outcomes(recent)
+        extra = task.sample_contexts(n * k, generator).reshape(n, k, -1)
+        own = torch.stack([e.context for e in recent])[:, None]
+        contexts = torch.cat([own, extra], 1)  # (n, k+1, C)
+        expanded = {
+            key: v[:, None].expand(n, k + 1, *v.shape[1:]) for key, v in outcome.items()
+        }
+        returns = task.reward(expanded, contexts)  # (n, k+1)
+        omegas = torch.stack([e.omega for e in recent])[:, None].expand(n, k + 1, -1)
+        return SampleSet(
+            contexts=contexts.reshape(n * (k + 1), -1),
+            omegas=omegas.reshape(n * (k + 1), -1),
+            returns=returns.reshape(-1).to(torch.float64),
+            info={"samples": float(n * (k + 1))},
+        )

@@ -1,0 +1,1 @@
+"""Tasks: the real systems (simulated or physical) policies are learned for."""

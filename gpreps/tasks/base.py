@@ -1,0 +1,193 @@
+"""The Task contract: the "real system" a policy is learned for.
+
+A task is one file plus one YAML (``conf/task/<name>.yaml``, every constant there). Subclasses
+
+must override:
+    ``omega_dim`` (property), ``initial_policy()``, ``simulate(contexts, omegas, generator)``
+    (or ``execute`` alone for a physical robot), ``reward(outcome, contexts)``,
+    ``error(outcome, contexts)``;
+may override:
+    ``execute`` (one real episode; default: ``simulate`` with a batch of one),
+    ``flags`` (task flags such as ``fell``), ``sample_contexts`` (default: uniform in the box),
+    ``eval_contexts`` (default: a grid over the box), ``model_graph`` (the decomposed forward
+    model GPREPS learns), ``outcome_depends_on_context`` (False allows REPS + extra context).
+
+Shapes (see docs/shapes.md): ``contexts: (B..., C)``, ``omegas: (B..., W)``; an outcome is a dict of
+tensors with the same leading ``B...``; ``reward``/``error`` return ``(B...,)``.
+"""
+
+from __future__ import annotations
+
+import itertools
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+
+import torch
+
+from gpreps.errors import ConfigError, ShapeError
+from gpreps.policies.upper import LinearGaussianPolicy
+
+Outcome = dict[str, torch.Tensor]
+
+
+class Task(ABC):
+    """Base class of every task. See the module docstring for what to override."""
+
+    #: False when the outcome tau does not depend on the context (the throw does not know the
+    #: target), so one real outcome can be re-scored for many contexts (REPS + extra context).
+    outcome_depends_on_context: bool = True
+
+    def __init__(
+        self,
+        context_names: Sequence[str],
+        context_low: Sequence[float],
+        context_high: Sequence[float],
+        eval_grid: Sequence[int] | None = None,
+    ) -> None:
+        names = list(context_names)
+        low = torch.as_tensor(list(context_low), dtype=torch.float64)
+        high = torch.as_tensor(list(context_high), dtype=torch.float64)
+        if not (len(names) == low.numel() == high.numel()):
+            raise ConfigError(
+                f"context_names {names} (len {len(names)}), context_low {low.tolist()} and "
+                f"context_high {high.tolist()} must have the same length"
+            )
+        bad = [n for n, lo, hi in zip(names, low.tolist(), high.tolist()) if not lo <= hi]
+        if bad:
+            raise ConfigError(
+                f"context box has min > max for {bad}: low={low.tolist()}, high={high.tolist()}"
+            )
+        self.context_names = names
+        self.context_low = low
+        self.context_high = high
+        grid = list(eval_grid) if eval_grid is not None else [5] * len(names)
+        if len(grid) != len(names) or any(int(g) < 1 for g in grid):
+            raise ConfigError(f"eval_grid={grid} must hold one count >= 1 per context dimension")
+        self.eval_grid = [int(g) for g in grid]
+
+    # -- sizes ---------------------------------------------------------------------------
+    @property
+    def context_dim(self) -> int:
+        return len(self.context_names)
+
+    @property
+    @abstractmethod
+    def omega_dim(self) -> int:
+        """W, the size of the lower-level policy parameter vector."""
+
+    @property
+    def omega_names(self) -> list[str]:
+        return [f"omega_{i}" for i in range(self.omega_dim)]
+
+    # -- contexts ------------------------------------------------------------------------
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draw ``n`` contexts from mu(s): ``(n, C)`` (default: uniform over the box)."""
+        u = torch.rand(n, self.context_dim, generator=generator, dtype=torch.float64)
+        return self.context_low + u * (self.context_high - self.context_low)
+
+    def eval_contexts(self) -> torch.Tensor:
+        """The fixed evaluation contexts ``(E, C)``: a grid spanning the context box."""
+        axes = [
+            torch.linspace(float(lo), float(hi), g, dtype=torch.float64)
+            if g > 1
+            else torch.tensor([(float(lo) + float(hi)) / 2], dtype=torch.float64)
+            for lo, hi, g in zip(self.context_low, self.context_high, self.eval_grid)
+        ]
+        return torch.tensor(list(itertools.product(*[a.tolist() for a in axes])), dtype=torch.float64)
+
+    def check_contexts(self, contexts: torch.Tensor, name: str = "contexts") -> None:
+        if contexts.ndim < 1 or contexts.shape[-1] != self.context_dim:
+            raise ShapeError(
+                f"{name} has shape {tuple(contexts.shape)}, expected (..., {self.context_dim}) "
+                f"with columns {self.context_names}"
+            )
+
+    def check_omegas(self, omegas: torch.Tensor, name: str = "omegas") -> None:
+        if omegas.ndim < 1 or omegas.shape[-1] != self.omega_dim:
+            raise ShapeError(
+                f"{name} has shape {tuple(omegas.shape)}, expected (..., {self.omega_dim})"
+            )
+
+    # -- policy --------------------------------------------------------------------------
+    @abstractmethod
+    def initial_policy(self) -> LinearGaussianPolicy:
+        """The upper-level policy the learners start from."""
+
+    # -- the system ----------------------------------------------------------------------
+    def simulate(
+        self, contexts: torch.Tensor, omegas: torch.Tensor, generator: torch.Generator | None = None
+    ) -> Outcome:
+        """Run a batch of episodes on the simulator: ``contexts (B, C)``, ``omegas (B, W)``."""
+        raise NotImplementedError(f"{type(self).__name__} has no batched simulator")
+
+    def execute(
+        self, context: torch.Tensor, omega: torch.Tensor, generator: torch.Generator | None = None
+    ) -> tuple[Outcome, float]:
+        """Run ONE real episode: ``context (C,)``, ``omega (W,)`` -> (outcome, seconds of experience).
+
+        A physical robot overrides this. The default runs :meth:`simulate` on a batch of one.
+        """
+        out = self.simulate(context[None], omega[None], generator)
+        return {k: v[0] for k, v in out.items()}, self.episode_duration
+
+    #: seconds of real experience one episode costs (for experience-based curves)
+    episode_duration: float = 0.0
+
+    # -- scoring (batched over any leading shape) ----------------------------------------
+    @abstractmethod
+    def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
+        """The known reward r(tau, s): ``(B...,)``."""
+
+    @abstractmethod
+    def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
+        """The task's accuracy metric (lower is better): ``(B...,)``."""
+
+    def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Task flags (e.g. ``{"fell": (B...,)}`` in {0, 1}); default none."""
+        return {}
+
+    # -- models (GPREPS) -----------------------------------------------------------------
+    def model_graph(self, **kwargs):
+        """The decomposed forward model GPREPS learns for this task (see gpreps.models.graph)."""
+        raise NotImplementedError(f"{type(self).__name__} declares no forward-model graph")
+
+
+# ---------------------------------------------------------------------------------------
+# helpers shared by tasks
+
+
+def min_distance_to_path(
+    points: torch.Tensor, target: torch.Tensor, valid: torch.Tensor | None = None
+) -> torch.Tensor:
+    """Minimum distance from ``target`` to the polyline through ``points``.
+
+    Args:
+        points: ``(B..., T+1, P)`` a path (e.g. the ball's positions).
+        target: ``(B..., P)``.
+        valid: ``(B..., T)`` bool, which segments count (default all).
+
+    Returns:
+        ``(B...,)`` the distance to the closest point on any valid segment.
+    """
+    a, b = points[..., :-1, :], points[..., 1:, :]
+    ab = b - a
+    t = ((target.unsqueeze(-2) - a) * ab).sum(-1) / (ab * ab).sum(-1).clamp_min(1e-12)
+    closest = a + t.clamp(0.0, 1.0).unsqueeze(-1) * ab
+    dist = (closest - target.unsqueeze(-2)).norm(dim=-1)
+    if valid is not None:
+        dist = torch.where(valid, dist, torch.full_like(dist, float("inf")))
+    return dist.min(dim=-1).values
+
+
+def before_landing(height: torch.Tensor, ground: float = 0.0) -> torch.Tensor:
+    """Which path segments happen before the ball has landed.
+
+    Args:
+        height: ``(B..., T+1)`` the ball's height at each sample.
+
+    Returns:
+        ``(B..., T)`` bool: segment t (from sample t to t+1) starts above ``ground``; the segment
+        that crosses the ground is included, so the landing point can be reached.
+    """
+    above = height[..., :-1] >= ground
+    return torch.cumprod(above.to(torch.uint8), dim=-1).bool()

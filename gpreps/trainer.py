@@ -1,0 +1,346 @@
+"""The Trainer: the paper's Table 1 loop, with crash-safe storage and resume.
+
+One iteration::
+
+    for each new real episode i:   s ~ mu(s), omega ~ pi(omega|s), tau = task.execute(s, omega)
+                                   -> EpisodeStore (on disk before the next one starts)
+    samples = source.samples(episodes, policy, task)      # real, re-scored, or model rollouts
+    stats   = learner.update(policy, samples...)          # REPS dual + weighted ML, or CrKR
+    evaluate the policy mean on task.eval_contexts(); log; checkpoint (atomic)
+
+Randomness is derived from ``(seed, purpose, index)`` (``derive_generator``), never from a
+running RNG, so a resumed run repeats exactly what an uninterrupted run does: the episode ``i``
+of a seed always uses the same generator, and update ``k`` the same one.
+
+Run directory (``run_dir``)::
+
+    episodes/        the EpisodeStore (one file per real episode + manifest)
+    checkpoint.pt    trainer state after the last update (policy, learner, source, metrics)
+    policy.pt        the current upper-level policy (torch.load(..., weights_only=True))
+    metrics.csv      one row per policy update
+    tb/              TensorBoard events
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import importlib
+import io
+import logging
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from gpreps.data import Episode, EpisodeStore, atomic_torch_save, safe_torch_load
+from gpreps.errors import ConfigError, StoreError, check_positive
+from gpreps.logging import Logger, NullLogger
+from gpreps.sources import SampleSource
+from gpreps.tasks.base import Task
+
+log = logging.getLogger(__name__)
+
+CHECKPOINT_FORMAT = "gpreps-checkpoint-v1"
+POLICY_FORMAT = "gpreps-policy-v1"
+
+
+def derive_seed(seed: int, purpose: str, index: int = 0) -> int:
+    """A 63-bit seed from ``(seed, purpose, index)``, stable across runs and platforms."""
+    h = hashlib.sha256(f"{int(seed)}/{purpose}/{int(index)}".encode()).digest()
+    return int.from_bytes(h[:8], "little") & ((1 << 63) - 1)
+
+
+def derive_generator(seed: int, purpose: str, index: int = 0) -> torch.Generator:
+    return torch.Generator().manual_seed(derive_seed(seed, purpose, index))
+
+
+# -- policies on disk ----------------------------------------------------------------------
+def policy_to_dict(policy) -> dict[str, Any]:
+    cls = type(policy)
+    return {
+        "format": POLICY_FORMAT,
+        "class": f"{cls.__module__}.{cls.__qualname__}",
+        "state": policy.state_dict(),
+    }
+
+
+def policy_from_dict(d: Any, source: str = "<dict>"):
+    """Rebuild a policy saved by :func:`policy_to_dict` (only gpreps classes are accepted)."""
+    if not isinstance(d, dict) or d.get("format") != POLICY_FORMAT:
+        raise StoreError(f"{source} is not a gpreps policy (format tag missing or foreign)")
+    module, _, name = str(d["class"]).rpartition(".")
+    if not module.startswith("gpreps."):
+        raise StoreError(f"{source} names policy class {d['class']!r} outside gpreps")
+    cls = getattr(importlib.import_module(module), name)
+    return cls.from_state_dict(d["state"])
+
+
+def load_policy(path: str | Path):
+    """Load ``policy.pt`` (or a checkpoint) written by the Trainer, without executing code."""
+    d = safe_torch_load(Path(path), "policy file")
+    if isinstance(d, dict) and d.get("format") == CHECKPOINT_FORMAT:
+        d = d["policy"]
+    return policy_from_dict(d, str(path))
+
+
+class Trainer:
+    """Runs the loop for any (task, learner, source); see the module docstring.
+
+    Args:
+        task: the real system.
+        learner: ``ContextualREPS`` or ``CrKR`` (``init_policy``, ``update``, ``state_dict``).
+        source: where the update samples come from (:mod:`gpreps.sources`).
+        run_dir: where everything is written (the Hydra run directory).
+        seed: the root of all randomness.
+        max_episodes: budget of real episodes.
+        initial_episodes: real episodes before the first update (the paper's random start).
+        episodes_per_update: real episodes between updates (the paper's N).
+        eval_every: evaluate the policy mean every this many updates (and at the end).
+        logger: TensorBoard or None.
+        progress: show a progress bar over real episodes.
+    """
+
+    def __init__(
+        self,
+        task: Task,
+        learner,
+        source: SampleSource,
+        run_dir: str | Path = ".",
+        seed: int = 0,
+        max_episodes: int = 200,
+        initial_episodes: int = 10,
+        episodes_per_update: int = 10,
+        eval_every: int = 1,
+        logger: Logger | None = None,
+        progress: bool = True,
+    ) -> None:
+        check_positive("trainer.max_episodes", max_episodes)
+        check_positive("trainer.initial_episodes", initial_episodes)
+        check_positive("trainer.episodes_per_update", episodes_per_update)
+        check_positive("trainer.eval_every", eval_every)
+        if initial_episodes > max_episodes:
+            raise ConfigError(
+                f"trainer.initial_episodes={initial_episodes} exceeds "
+                f"trainer.max_episodes={max_episodes}"
+            )
+        self.task, self.learner, self.source = task, learner, source
+        self.run_dir = Path(run_dir)
+        self.seed = int(seed)
+        self.max_episodes = int(max_episodes)
+        self.initial_episodes = int(initial_episodes)
+        self.episodes_per_update = int(episodes_per_update)
+        self.eval_every = int(eval_every)
+        self.logger = logger if logger is not None else NullLogger()
+        self.progress = progress
+
+        self.policy = learner.init_policy(task.initial_policy())
+        if (self.policy.context_dim, self.policy.omega_dim) != (task.context_dim, task.omega_dim):
+            raise ConfigError(
+                f"policy dimensions (context {self.policy.context_dim}, omega "
+                f"{self.policy.omega_dim}) do not match task {type(task).__name__} "
+                f"(context {task.context_dim}, omega {task.omega_dim})"
+            )
+        self.iteration = 0
+        self.metrics: list[dict[str, float]] = []
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.store = EpisodeStore(self.run_dir / "episodes")
+        self._resume()
+
+    # -- persistence -----------------------------------------------------------------------
+    @property
+    def checkpoint_path(self) -> Path:
+        return self.run_dir / "checkpoint.pt"
+
+    def _resume(self) -> None:
+        path = self.checkpoint_path
+        if not path.exists():
+            if len(self.store) > self.initial_episodes:
+                raise StoreError(
+                    f"{self.run_dir} holds {len(self.store)} episodes but no {path.name}; "
+                    "refusing to start from scratch over recorded data"
+                )
+            return
+        state = safe_torch_load(path, "checkpoint")
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise StoreError(f"{path} is not a gpreps checkpoint (format tag missing or foreign)")
+        if int(state["seed"]) != self.seed:
+            raise ConfigError(
+                f"seed={self.seed} differs from the seed {state['seed']} of the run in "
+                f"{self.run_dir}; resume with the same seed or use a new run directory"
+            )
+        if int(state["episodes"]) > len(self.store):
+            raise StoreError(
+                f"{path} was written after {state['episodes']} episodes but the store holds "
+                f"only {len(self.store)}"
+            )
+        self.policy = policy_from_dict(state["policy"], str(path))
+        self.learner.load_state_dict(state["learner"])
+        self.source.load_state_dict(state["source"])
+        self.iteration = int(state["iteration"])
+        self.metrics = [dict(r) for r in state["metrics"]]
+        if hasattr(self.logger, "set_purge_step"):
+            self.logger.set_purge_step(int(state["episodes"]) + 1)
+        log.info(
+            "resumed %s at update %d with %d stored episodes",
+            self.run_dir,
+            self.iteration,
+            len(self.store),
+        )
+
+    def _checkpoint(self, episodes: int) -> None:
+        state = {
+            "format": CHECKPOINT_FORMAT,
+            "seed": self.seed,
+            "iteration": self.iteration,
+            "episodes": episodes,
+            "policy": policy_to_dict(self.policy),
+            "learner": self.learner.state_dict(),
+            "source": self.source.state_dict(),
+            "metrics": self.metrics,
+        }
+        atomic_torch_save(state, self.checkpoint_path)
+        atomic_torch_save(policy_to_dict(self.policy), self.run_dir / "policy.pt")
+        self._write_metrics_csv()
+
+    def _write_metrics_csv(self) -> None:
+        if not self.metrics:
+            return
+        keys: list[str] = []
+        for row in self.metrics:
+            keys += [k for k in row if k not in keys]
+        buf = io.StringIO()
+        w = csv.DictWriter(buf, fieldnames=keys)
+        w.writeheader()
+        w.writerows(self.metrics)
+        path = self.run_dir / "metrics.csv"
+        tmp = path.with_name(".metrics.csv.tmp")
+        with open(tmp, "w", newline="") as f:
+            f.write(buf.getvalue())
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+
+    # -- the loop --------------------------------------------------------------------------
+    def episodes_after(self, iteration: int) -> int:
+        """Real episodes stored when update ``iteration`` (1-based) runs."""
+        n = self.initial_episodes + (iteration - 1) * self.episodes_per_update
+        return min(n, self.max_episodes)
+
+    def collect(self, index: int) -> Episode:
+        """Run and store real episode ``index`` (its randomness derives from seed and index)."""
+        gen = derive_generator(self.seed, "episode", index)
+        context = self.task.sample_contexts(1, gen)[0]
+        with torch.no_grad():
+            omega = self.policy.sample(context[None], gen)[0].to(torch.float64)
+        outcome, duration = self.task.execute(context, omega, gen)
+        finite = all(bool(torch.isfinite(v).all()) for v in outcome.values())
+        if finite:
+            c = context.to(next(iter(outcome.values())).dtype)
+            reward = float(self.task.reward(outcome, c))
+            error = float(self.task.error(outcome, c))
+            flags = {k: float(v) for k, v in self.task.flags(outcome, c).items()}
+            failed = not math.isfinite(reward)
+        else:
+            reward, error, flags, failed = float("nan"), float("nan"), {}, True
+        if failed:
+            log.warning("episode %d diverged (non-finite states): stored as failed", index)
+        ep = Episode(index, context, omega, reward, outcome, error, flags, failed, duration)
+        self.store.append(ep)
+        return ep
+
+    def evaluate(self) -> dict[str, float]:
+        """The policy mean on the task's fixed evaluation contexts (simulator, fixed noise)."""
+        contexts = self.task.eval_contexts()
+        with torch.no_grad():
+            omegas = self.policy.mean(contexts).to(torch.float64)
+        gen = derive_generator(self.seed, "eval")
+        outcome = self.task.simulate(contexts, omegas, gen)
+        reward = self.task.reward(outcome, contexts)
+        error = self.task.error(outcome, contexts)
+        out = {
+            "eval_reward": float(reward.mean()),
+            "eval_error": float(error.mean()),
+            "eval_error_max": float(error.max()),
+        }
+        for k, v in self.task.flags(outcome, contexts).items():
+            out[f"eval_{k}_rate"] = float(v.float().mean())
+        return out
+
+    def _row(self, episodes: int, stats: dict[str, float], evaluation: dict[str, float]) -> dict:
+        usable = self.store.usable()
+        recent = [e.reward for e in usable[-self.episodes_per_update :]]
+        row = {
+            "update": self.iteration,
+            "episode": episodes,
+            "experience_s": sum(e.duration for e in self.store.episodes[:episodes]),
+            "train_reward": sum(recent) / max(len(recent), 1),
+            "failed_episodes": sum(e.failed for e in self.store.episodes[:episodes]),
+        }
+        row.update(evaluation)
+        row.update(stats)
+        ent = self.policy.entropy(self.task.eval_contexts())
+        row["entropy"] = float(ent.mean())
+        return row
+
+    def run(self) -> dict[str, float]:
+        """Run until ``max_episodes`` real episodes are stored and used; return the last row."""
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=self.max_episodes,
+            initial=len(self.store),
+            desc="real episodes",
+            unit="ep",
+            disable=not self.progress,
+            dynamic_ncols=True,
+        )
+        try:
+            if not self.metrics:
+                row = self._row(0, {}, self.evaluate())
+                self.metrics.append(row)
+                self.logger.log_scalars(0, row)
+            while True:
+                target = self.episodes_after(self.iteration + 1)
+                if self.iteration > 0 and target <= self.metrics[-1]["episode"]:
+                    break  # budget used
+                for i in range(len(self.store), target):
+                    ep = self.collect(i)
+                    bar.update(1)
+                    bar.set_postfix(reward=f"{ep.reward:.3g}")
+                self.update(target)
+            return dict(self.metrics[-1])
+        finally:
+            bar.close()
+            self.logger.close()
+
+    def update(self, episodes: int) -> dict[str, float]:
+        """One policy update using the first ``episodes`` stored episodes."""
+        t0 = time.perf_counter()
+        usable = [e for e in self.store.episodes[:episodes] if not e.failed]
+        if not usable:
+            raise StoreError(f"no usable (non-failed) episodes among the first {episodes}")
+        gen = derive_generator(self.seed, "update", self.iteration + 1)
+        samples = self.source.samples(usable, self.policy, self.task, gen)
+        keep = torch.isfinite(samples.returns)
+        dropped = int((~keep).sum())
+        if dropped:
+            log.warning("dropping %d samples with non-finite predicted returns", dropped)
+        stats = self.learner.update(
+            self.policy, samples.contexts[keep], samples.omegas[keep], samples.returns[keep]
+        )
+        stats = {**samples.info, **stats, "dropped_samples": float(dropped)}
+        stats["update_s"] = time.perf_counter() - t0
+        self.iteration += 1
+        last = self.episodes_after(self.iteration + 1) <= episodes
+        evaluation = self.evaluate() if (self.iteration % self.eval_every == 0 or last) else {}
+        row = self._row(episodes, stats, evaluation)
+        self.metrics.append(row)
+        # Log before the checkpoint: on resume, events after the checkpoint are purged.
+        self.logger.log_scalars(episodes, row)
+        self._checkpoint(episodes)
+        log.debug("update %d after %d episodes: %s", self.iteration, episodes, row)
+        return row

@@ -1,0 +1,101 @@
+import json
+
+import pytest
+import torch
+
+from gpreps.data import Episode, EpisodeStore
+from gpreps.errors import StoreError
+
+
+def make_episode(i: int) -> Episode:
+    return Episode(
+        index=i,
+        context=torch.tensor([1.0, 2.0]) + i,
+        omega=torch.tensor([0.5, 6.0]),
+        reward=-float(i),
+        outcome={"ball": torch.randn(5, 4, dtype=torch.float64)},
+        error=float(i),
+        flags={"fell": 0.0},
+    )
+
+
+def test_append_and_reopen(tmp_path):
+    store = EpisodeStore(tmp_path)
+    eps = [make_episode(i) for i in range(3)]
+    for e in eps:
+        store.append(e)
+    again = EpisodeStore(tmp_path)
+    assert len(again) == 3
+    for a, b in zip(eps, again):
+        assert a.index == b.index and a.reward == b.reward
+        torch.testing.assert_close(a.outcome["ball"], b.outcome["ball"])
+    lines = (tmp_path / "manifest.jsonl").read_text().splitlines()
+    assert [json.loads(x)["index"] for x in lines] == [0, 1, 2]
+
+
+def test_wrong_index_refused(tmp_path):
+    store = EpisodeStore(tmp_path)
+    with pytest.raises(StoreError, match="index 1"):
+        store.append(make_episode(1))
+
+
+def test_half_written_tmp_is_set_aside_not_deleted(tmp_path):
+    store = EpisodeStore(tmp_path)
+    store.append(make_episode(0))
+    (tmp_path / ".000001.pt.tmp-123").write_bytes(b"PK\x03\x04 half")
+    again = EpisodeStore(tmp_path)
+    assert len(again) == 1
+    assert (tmp_path / "quarantine" / "000001.pt.tmp-123").exists()
+
+
+def test_episode_without_manifest_line_is_adopted(tmp_path):
+    store = EpisodeStore(tmp_path)
+    store.append(make_episode(0))
+    store.append(make_episode(1))
+    lines = (tmp_path / "manifest.jsonl").read_text().splitlines()
+    (tmp_path / "manifest.jsonl").write_text(lines[0] + "\n")  # kill before manifest line 2
+    again = EpisodeStore(tmp_path)
+    assert len(again) == 2
+    assert len((tmp_path / "manifest.jsonl").read_text().splitlines()) == 2
+
+
+def test_torn_last_manifest_line_is_ignored(tmp_path):
+    store = EpisodeStore(tmp_path)
+    store.append(make_episode(0))
+    with open(tmp_path / "manifest.jsonl", "a") as f:
+        f.write('{"index": 1, "fi')
+    assert len(EpisodeStore(tmp_path)) == 1
+
+
+def test_corrupt_episode_raises_naming_file(tmp_path):
+    store = EpisodeStore(tmp_path)
+    store.append(make_episode(0))
+    path = tmp_path / "000000.pt"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    path.write_bytes(bytes(data))
+    with pytest.raises(StoreError, match="000000.pt fails its checksum"):
+        EpisodeStore(tmp_path)
+
+
+def test_foreign_file_is_refused_without_executing(tmp_path):
+    import pickle
+
+    class Evil:
+        def __reduce__(self):
+            return (exec, ("raise SystemExit('executed')",))
+
+    (tmp_path / "000000.pt").write_bytes(pickle.dumps(Evil()))
+    # Unlisted and unloadable: set aside, never executed.
+    store = EpisodeStore(tmp_path)
+    assert len(store) == 0
+    assert (tmp_path / "quarantine" / "000000.pt").exists()
+
+
+def test_missing_episode_in_the_middle_raises(tmp_path):
+    store = EpisodeStore(tmp_path)
+    for i in range(3):
+        store.append(make_episode(i))
+    (tmp_path / "000001.pt").unlink()
+    with pytest.raises(StoreError, match="000001.pt is listed"):
+        EpisodeStore(tmp_path)
