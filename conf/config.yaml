@@ -2,6 +2,7 @@
 defaults:
   - task: cannon
   - algorithm: reps
+  - model: ${task}       # the task's forward-model graph (used by algorithm=gpreps)
   - logger: tensorboard
   - _self_
 

@@ -11,6 +11,7 @@ from pathlib import Path
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
+from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -19,14 +20,30 @@ from gpreps.trainer import Trainer, derive_generator, load_policy
 
 log = logging.getLogger(__name__)
 
+#: the top-level ``conf/`` of the checkout (gpreps is installed editable by ``make install``)
+CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+
+def _build(node: DictConfig, key: str, **kwargs):
+    """``instantiate`` that surfaces gpreps' own errors (naming the config key) unwrapped."""
+    try:
+        return instantiate(node, **kwargs)
+    except InstantiationException as e:
+        cause = e.__cause__
+        while cause is not None and not isinstance(cause, GPREPSError):
+            cause = cause.__cause__
+        if cause is None:
+            raise ConfigError(f"{key}: {e}") from e
+        raise type(cause)(f"{key}: {cause}") from e
+
 
 def build_trainer(cfg: DictConfig, run_dir: str | Path) -> Trainer:
     """Instantiate every component of ``cfg`` and wire them into a Trainer (no episode runs)."""
-    task = instantiate(cfg.task)
+    task = _build(cfg.task, "task")
     algo = cfg.algorithm
-    learner = instantiate(algo.learner)
-    source = instantiate(algo.source)
-    logger = instantiate(cfg.logger, run_dir=str(run_dir))
+    learner = _build(algo.learner, "algorithm.learner")
+    source = _build(algo.source, "algorithm.source")
+    logger = _build(cfg.logger, "logger", run_dir=str(run_dir))
     t = cfg.trainer
     return Trainer(
         task=task,
@@ -54,7 +71,7 @@ def summary_line(row: dict, run_dir: str | Path) -> str:
     return "gpreps: " + ", ".join(parts) + f"\n  run dir: {run_dir}\n  TensorBoard: tensorboard --logdir {Path(run_dir) / 'tb'}"
 
 
-@hydra.main(version_base="1.3", config_path="../conf", config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def train(cfg: DictConfig) -> float:
     run_dir = HydraConfig.get().runtime.output_dir
     try:

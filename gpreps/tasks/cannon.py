@@ -110,6 +110,28 @@ class CannonTask(Task):
         valid = before_landing(ball[..., 1])
         return min_distance_to_path(ball[..., :2], contexts.to(ball.dtype), valid)
 
+    # -- forward models (GPREPS) -----------------------------------------------------
+    def node_data(self, name: str, episodes) -> tuple[torch.Tensor, torch.Tensor]:
+        """Training data of graph node ``name``: ``release`` omega -> b_0, ``flight`` b_t -> b_{t+1}."""
+        ball = torch.stack([e.outcome["ball"] for e in episodes])  # (N, T+1, 4)
+        if name == "release":
+            return torch.stack([e.omega for e in episodes]), ball[:, 0]
+        if name == "flight":
+            return ball[:, :-1].reshape(-1, 4), ball[:, 1:].reshape(-1, 4)
+        raise KeyError(f"CannonTask has no forward-model node {name!r} (release, flight)")
+
+    def rollout(self, graph, contexts, omegas, L: int, generator) -> Outcome:
+        """Sample L ball paths per (context, omega) through the graph: ``ball (M, L, T+1, 4)``."""
+        M = omegas.shape[0]
+        noise = torch.randn(self.steps + 1, M, L, 4, generator=generator, dtype=torch.float64)
+        noise = noise.to(dtype=omegas.dtype, device=omegas.device)
+        b = graph["release"].sample(omegas[:, None].expand(M, L, -1), noise[0])
+        path = [b]
+        for t in range(self.steps):
+            b = graph["flight"].sample(b, noise[t + 1])
+            path.append(b)
+        return {"ball": torch.stack(path, -2)}
+
     @staticmethod
     def aim(distance: float, height: float, speed: float) -> float:
         """Launch angle hitting (distance, height) at ``speed`` (low solution), for tests."""

@@ -1,0 +1,11 @@
+# GP direct: a GP on R(s, omega) from the real episodes scores M artificial samples.
+learner:
+  _target_: gpreps.reps.ContextualREPS
+  epsilon: 1.0
+  features: linear
+source:
+  _target_: gpreps.sampler.GPDirect
+  samples: 500
+  gp: {num_inducing: 50, approximation: fitc, iterations: 150}
+initial_episodes: 10
+episodes_per_update: 1

@@ -1,0 +1,14 @@
+# GPREPS (paper Table 1): REPS on M artificial samples x L trajectories from learned GP models.
+learner:
+  _target_: gpreps.reps.ContextualREPS
+  epsilon: 1.0
+  features: linear
+source:
+  _target_: gpreps.sampler.ModelRollouts
+  graph: ${model}          # conf/model/<task>.yaml
+  samples: 500             # M
+  trajectories: 20         # L
+  dtype: float32
+  device: cpu
+initial_episodes: 10
+episodes_per_update: 1

@@ -1,0 +1,11 @@
+# Forward-model graph of the cannon: release omega -> b_0, then free flight b_t -> b_{t+1}.
+_target_: gpreps.models.graph.ForwardModelGraph
+nodes:
+  release:
+    _target_: gpreps.models.graph.GPNode
+    gp: {num_inducing: 40, approximation: fitc, iterations: 150}
+  flight:
+    _target_: gpreps.models.graph.GPNode
+    delta: true              # learn b_{t+1} - b_t
+    max_points: 2000
+    gp: {num_inducing: 50, approximation: fitc, iterations: 150}

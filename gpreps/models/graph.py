@@ -1,0 +1,174 @@
+"""The decomposed forward model: a small graph of named nodes, each learned or known.
+
+GPREPS does not learn one monolithic ``y_{t+1} = f(y_t, u_t)``; it uses the task's structure
+(paper, "Learning GP Forward Models"): e.g. for throwing robot dynamics ``(x_t, u_t) -> x_{t+1}``,
+release ``x(t_r) -> b_0`` and ball flight ``b_t -> b_{t+1}``; for the cannon release
+``omega -> b_0`` and flight ``b_t -> b_{t+1}``.
+
+Who does what:
+
+- the **YAML** (``conf/model/<task>.yaml``) says which node types and hyper-parameters;
+- the **task** says what each node learns from (``Task.node_data(name, episodes) -> (X, Y)``) and
+  how nodes chain into a trajectory (``Task.rollout(graph, contexts, omegas, L, generator)``);
+- a **node** learns ``X (N, d) -> Y (N, D)`` and samples ``Y`` for batched ``X (B..., d)``.
+
+Add a node type by subclassing :class:`Node` (must override ``fit`` and ``predict``; may
+override ``sample``).
+"""
+
+from __future__ import annotations
+
+import logging
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+
+import torch
+
+from gpreps.errors import ModelFitError
+
+log = logging.getLogger(__name__)
+
+
+class Node(ABC):
+    """A forward-model component ``X (B..., d) -> Y (B..., D)``."""
+
+    name: str = "node"
+
+    @abstractmethod
+    def fit(self, X: torch.Tensor, Y: torch.Tensor) -> Node:
+        """Learn from ``X (N, d)``, ``Y (N, D)``."""
+
+    @abstractmethod
+    def predict(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Predictive ``mean (B..., D)`` and ``variance (B..., D)`` of Y (noise included)."""
+
+    def sample(self, X: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        """One draw of Y per row of X given standard normals ``noise (B..., D)``."""
+        mean, var = self.predict(X)
+        return mean + var.sqrt() * noise
+
+    @property
+    def output_dim(self) -> int:
+        raise NotImplementedError
+
+    def to(self, dtype: torch.dtype | None = None, device=None) -> Node:
+        """Cast what prediction needs (called once per rollout, not per step)."""
+        return self
+
+
+class GPNode(Node):
+    """A sparse GP node (:class:`gpreps.models.sparse_gp.SparseGP`, one GP per output).
+
+    Args:
+        name: used in error messages and logs.
+        delta: learn ``Y - X[..., delta_dims]`` (the change) instead of ``Y``; ``delta_dims``
+            are the input columns the outputs continue (default: the first D).
+        angle_dims: output columns that are angles; their predictions are wrapped to (-pi, pi].
+        max_points: subsample (deterministically, evenly) to at most this many training points.
+        gp: keyword arguments of SparseGP (num_inducing, approximation, ard, ...).
+    """
+
+    def __init__(
+        self,
+        name: str = "gp",
+        delta: bool = False,
+        delta_dims: Sequence[int] | None = None,
+        angle_dims: Sequence[int] = (),
+        max_points: int | None = None,
+        gp: Mapping | None = None,
+    ) -> None:
+        self.name = name
+        self.delta = bool(delta)
+        self.delta_dims = list(delta_dims) if delta_dims is not None else None
+        self.angle_dims = list(angle_dims)
+        self.max_points = max_points
+        self.gp_kwargs = dict(gp or {})
+        self.model = None
+        self._cache = None
+        self._D = None
+
+    @property
+    def output_dim(self) -> int:
+        if self._D is None:
+            raise ModelFitError(f"node {self.name!r} is used before it was fitted")
+        return self._D
+
+    def _base(self, X: torch.Tensor) -> torch.Tensor:
+        idx = self.delta_dims if self.delta_dims is not None else list(range(self._D))
+        return X[..., idx]
+
+    def fit(self, X: torch.Tensor, Y: torch.Tensor) -> GPNode:
+        from gpreps.models.sparse_gp import SparseGP
+
+        X, Y = X.to(torch.float64), Y.to(torch.float64)
+        self._D = Y.shape[-1]
+        if self.max_points and X.shape[0] > self.max_points:
+            keep = torch.linspace(0, X.shape[0] - 1, self.max_points).round().long()
+            X, Y = X[keep], Y[keep]
+        target = Y - self._base(X) if self.delta else Y
+        self.model = SparseGP(name=self.name, **self.gp_kwargs).fit(X, target)
+        self._cache = self.model.cache
+        return self
+
+    def to(self, dtype=None, device=None) -> GPNode:
+        if self.model is None:
+            raise ModelFitError(f"node {self.name!r} is used before it was fitted")
+        self._cache = self.model.cache.to(dtype=dtype, device=device)
+        return self
+
+    def predict(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        from gpreps.models.sparse_gp import cached_predict
+
+        if self._cache is None:
+            raise ModelFitError(f"node {self.name!r} is used before it was fitted")
+        mean, var = cached_predict(self._cache, X)
+        if self.delta:
+            mean = mean + self._base(X)
+        return mean, var
+
+    def sample(self, X: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        y = super().sample(X, noise)
+        if self.angle_dims:
+            a = y[..., self.angle_dims]
+            y = y.clone()
+            y[..., self.angle_dims] = torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi
+        return y
+
+
+class ForwardModelGraph:
+    """Named nodes fitted together from the episode store.
+
+    Args:
+        nodes: name -> Node (from YAML; each key must be a node the task's rollout uses).
+    """
+
+    def __init__(self, nodes: Mapping[str, Node]) -> None:
+        self.nodes = dict(nodes)
+        for name, node in self.nodes.items():
+            node.name = name
+
+    def __getitem__(self, name: str) -> Node:
+        try:
+            return self.nodes[name]
+        except KeyError:
+            raise ModelFitError(
+                f"the forward-model graph has no node {name!r}; it has {sorted(self.nodes)}"
+            ) from None
+
+    def fit(self, task, episodes) -> ForwardModelGraph:
+        """Fit every node on ``task.node_data(name, episodes)``."""
+        for name, node in self.nodes.items():
+            X, Y = task.node_data(name, episodes)
+            finite = torch.isfinite(X).all(-1) & torch.isfinite(Y).all(-1)
+            if not bool(finite.all()):
+                log.warning("node %s: dropping %d non-finite rows", name, int((~finite).sum()))
+                X, Y = X[finite], Y[finite]
+            if X.shape[0] == 0:
+                raise ModelFitError(f"node {name!r} has no finite training data")
+            node.fit(X, Y)
+        return self
+
+    def to(self, dtype=None, device=None) -> ForwardModelGraph:
+        for node in self.nodes.values():
+            node.to(dtype=dtype, device=device)
+        return self

@@ -1,0 +1,92 @@
+"""End-to-end runs of the Trainer on the cannon (small budgets, fixed seeds)."""
+
+from pathlib import Path
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+
+from gpreps.cli import build_trainer
+from gpreps.errors import ConfigError, StoreError
+from gpreps.trainer import load_policy
+
+CONF = Path(__file__).resolve().parents[1] / "conf"
+
+
+def make(tmp_path, *overrides, name="run"):
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose(
+            config_name="config",
+            overrides=["task=cannon", "logger=none", "trainer.progress=false", *overrides],
+        )
+    return build_trainer(cfg, tmp_path / name)
+
+
+@pytest.mark.parametrize(
+    "algorithm,budget",
+    [("reps", 120), ("reps_extra_context", 120), ("crkr", 120)],
+)
+def test_model_free_learners_learn_cannon(tmp_path, algorithm, budget):
+    trainer = make(tmp_path, f"algorithm={algorithm}", f"trainer.max_episodes={budget}")
+    last = trainer.run()
+    first = trainer.metrics[0]
+    assert last["episode"] == budget
+    # clearly better than the initial policy (which lands ~3.4 m away from 3-8 m targets)
+    assert last["eval_reward"] > first["eval_reward"] + 1.0, (first, last)
+    assert last["eval_error"] < 0.6 * first["eval_error"]
+
+
+def test_run_directory_layout(tmp_path):
+    trainer = make(tmp_path, "algorithm=reps", "trainer.max_episodes=40", "logger=tensorboard")
+    trainer.run()
+    run = tmp_path / "run"
+    assert sorted(p.name for p in (run / "episodes").glob("*.pt")) == [
+        f"{i:06d}.pt" for i in range(40)
+    ]
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    for key in ("episode", "eval_reward", "eval_error", "kl", "eta", "entropy"):
+        assert key in header
+    policy = load_policy(run / "policy.pt")
+    torch.testing.assert_close(policy.mean(torch.zeros(1, 2)), trainer.policy.mean(torch.zeros(1, 2)))
+    assert any((run / "tb").iterdir())
+
+
+def test_resume_continues_exactly(tmp_path):
+    full = make(tmp_path, "algorithm=reps", "trainer.max_episodes=80", name="full")
+    full.run()
+    part = make(tmp_path, "algorithm=reps", "trainer.max_episodes=40", name="part")
+    part.run()
+    resumed = make(tmp_path, "algorithm=reps", "trainer.max_episodes=80", name="part")
+    assert len(resumed.store) == 40 and resumed.iteration == 2
+    resumed.run()
+    for a, b in zip(full.store, resumed.store, strict=True):
+        torch.testing.assert_close(a.context, b.context, rtol=0, atol=0)
+        torch.testing.assert_close(a.omega, b.omega, rtol=0, atol=0)
+    assert [r["eval_reward"] for r in full.metrics] == [r["eval_reward"] for r in resumed.metrics]
+
+
+def test_other_seed_on_existing_run_is_refused(tmp_path):
+    make(tmp_path, "algorithm=reps", "trainer.max_episodes=20").run()
+    with pytest.raises(ConfigError, match="seed=1 differs"):
+        make(tmp_path, "algorithm=reps", "trainer.max_episodes=40", "seed=1")
+
+
+def test_bad_config_values_are_refused_before_any_episode(tmp_path):
+    with pytest.raises(ConfigError, match="epsilon"):
+        make(tmp_path, "algorithm=reps", "algorithm.learner.epsilon=-1")
+    with pytest.raises(ConfigError, match="max_episodes"):
+        make(tmp_path, "trainer.max_episodes=0")
+    with pytest.raises(ConfigError, match="min > max"):
+        make(tmp_path, "task.context_low=[9.0,0.0]")
+    with pytest.raises(ConfigError, match="same length"):
+        make(tmp_path, "task.context_low=[3.0]")
+    assert not (tmp_path / "run" / "episodes").exists() or not any(
+        (tmp_path / "run" / "episodes").glob("*.pt")
+    )
+
+
+def test_corrupt_checkpoint_is_a_clear_error(tmp_path):
+    make(tmp_path, "algorithm=reps", "trainer.max_episodes=20").run()
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(StoreError, match="checkpoint.pt cannot be loaded"):
+        make(tmp_path, "algorithm=reps", "trainer.max_episodes=40")
