@@ -4,6 +4,7 @@ defaults:
   - algorithm: reps
   - model: ${task}       # the task's forward-model graph (used by algorithm=gpreps)
   - logger: tensorboard
+  - experiment: null     # a paper figure's overrides: experiment=<name> (conf/experiment/)
   - _self_
 
 seed: 0

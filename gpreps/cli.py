@@ -154,3 +154,7 @@ def evaluate(argv: list[str] | None = None) -> None:
         w.writerows(rows)
     err = sum(r["error"] for r in rows) / len(rows)
     print(f"gpreps-eval: {len(rows)} contexts, mean error {err:.4g}, written to {a.out}")
+
+
+if __name__ == "__main__":
+    train()

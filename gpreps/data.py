@@ -135,6 +135,19 @@ def safe_torch_load(path: Path, what: str) -> Any:
         raise StoreError(f"{what} {path} cannot be loaded safely: {type(e).__name__}: {e}") from e
 
 
+def set_aside(path: Path, folder: Path, why: str) -> Path:
+    """Move ``path`` into ``folder`` (never overwriting, never deleting); returns the new path."""
+    folder.mkdir(exist_ok=True)
+    name = path.name.lstrip(".")
+    dest, n = folder / name, 0
+    while dest.exists():
+        n += 1
+        dest = folder / f"{name}.{n}"
+    shutil.move(str(path), dest)
+    log.warning("set aside %s (%s) as %s", path, why, dest)
+    return dest
+
+
 class EpisodeStore:
     """Append-only episode store in ``root`` (created if missing).
 
@@ -152,20 +165,14 @@ class EpisodeStore:
 
     # -- opening -------------------------------------------------------------------------
     def _quarantine(self, path: Path, why: str) -> None:
-        q = self.root / "quarantine"
-        q.mkdir(exist_ok=True)
-        dest = q / path.name.lstrip(".")
-        n = 0
-        while dest.exists():
-            n += 1
-            dest = q / f"{path.name.lstrip('.')}.{n}"
-        shutil.move(str(path), dest)
-        log.warning("set aside %s (%s) as %s", path, why, dest)
+        set_aside(path, self.root / "quarantine", why)
 
-    def _read_manifest(self) -> dict[int, dict]:
+    def _read_manifest(self) -> tuple[dict[int, dict], bool]:
+        """The manifest's entries, and whether a torn last line was dropped (needs rewrite)."""
         entries: dict[int, dict] = {}
+        torn = False
         if not self.manifest.exists():
-            return entries
+            return entries, torn
         lines = self.manifest.read_bytes().split(b"\n")
         for i, raw in enumerate(lines):
             if not raw.strip():
@@ -175,18 +182,18 @@ class EpisodeStore:
                 idx, name, digest = int(e["index"]), str(e["file"]), str(e["sha256"])
             except (ValueError, KeyError, TypeError):
                 if i == len(lines) - 1 or all(not r.strip() for r in lines[i + 1 :]):
-                    log.warning("ignoring a torn last line of %s", self.manifest)
+                    log.warning("dropping a torn last line of %s", self.manifest)
+                    torn = True
                     continue
                 raise StoreError(f"{self.manifest} line {i + 1} is corrupt: {raw[:80]!r}") from None
             entries[idx] = {"index": idx, "file": name, "sha256": digest}
-        return entries
+        return entries, torn
 
     def _recover(self) -> None:
         for tmp in self.root.glob(".*.tmp-*"):
             self._quarantine(tmp, "half-written temporary file")
-        entries = self._read_manifest()
+        entries, repaired = self._read_manifest()
         files = {int(p.stem): p for p in self.root.glob("[0-9]*.pt") if p.stem.isdigit()}
-        repaired = False
         for idx, path in sorted(files.items()):
             if idx in entries:
                 continue

@@ -36,7 +36,7 @@ from typing import Any
 
 import torch
 
-from gpreps.data import Episode, EpisodeStore, atomic_torch_save, safe_torch_load
+from gpreps.data import Episode, EpisodeStore, atomic_torch_save, safe_torch_load, set_aside
 from gpreps.errors import ConfigError, StoreError, check_positive
 from gpreps.logging import Logger, NullLogger
 from gpreps.sources import SampleSource
@@ -156,6 +156,8 @@ class Trainer:
         return self.run_dir / "checkpoint.pt"
 
     def _resume(self) -> None:
+        for tmp in self.run_dir.glob(".*.tmp-*"):
+            set_aside(tmp, self.run_dir / "quarantine", "half-written temporary file")
         path = self.checkpoint_path
         if not path.exists():
             if len(self.store) > self.initial_episodes:

@@ -64,7 +64,10 @@ def test_torn_last_manifest_line_is_ignored(tmp_path):
     store.append(make_episode(0))
     with open(tmp_path / "manifest.jsonl", "a") as f:
         f.write('{"index": 1, "fi')
-    assert len(EpisodeStore(tmp_path)) == 1
+    store = EpisodeStore(tmp_path)
+    assert len(store) == 1
+    store.append(make_episode(1))  # the torn line was repaired, so this line stands alone
+    assert len(EpisodeStore(tmp_path)) == 2
 
 
 def test_corrupt_episode_raises_naming_file(tmp_path):

@@ -4,6 +4,6 @@ learner:
   lam: 0.5
 source:
   _target_: gpreps.sources.RealEpisodes
-  window: 60
+  window: 200
 initial_episodes: 20
 episodes_per_update: 20

@@ -1,10 +1,10 @@
 # Model-free contextual REPS on the real episodes only.
 learner:
   _target_: gpreps.reps.ContextualREPS
-  epsilon: 1.0
+  epsilon: 0.5
   features: linear
 source:
   _target_: gpreps.sources.RealEpisodes
-  window: 60               # most recent real episodes used per update
+  window: 200              # most recent real episodes used per update
 initial_episodes: 20
 episodes_per_update: 20

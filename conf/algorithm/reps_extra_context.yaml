@@ -1,11 +1,11 @@
 # REPS + extra context: real outcomes re-scored with the known reward for sampled contexts.
 learner:
   _target_: gpreps.reps.ContextualREPS
-  epsilon: 1.0
+  epsilon: 0.5
   features: linear
 source:
   _target_: gpreps.sources.ExtraContext
-  window: 60
+  window: 200
   contexts_per_episode: 10
 initial_episodes: 20
 episodes_per_update: 20

@@ -59,3 +59,9 @@ def test_eval_grid_spans_box():
     c = CannonTask().eval_contexts()
     assert c.shape == (25, 2)
     assert c[:, 0].min() == 3.0 and c[:, 0].max() == 8.0 and c[:, 1].max() == 2.0
+
+
+def test_cannon_passes_the_task_contract():
+    from gpreps.testing import check_task
+
+    check_task(CannonTask())

@@ -1,0 +1,113 @@
+"""Aggregate a Hydra multirun into learning curves: mean +- std over seeds per algorithm.
+
+    python experiments/aggregate.py multirun/cannon_model_free --name cannon_model_free
+
+Reads every ``<sweep>/*/metrics.csv`` (the job's algorithm and seed from its
+``.hydra/overrides.yaml``), writes ``experiments/results/<name>.csv`` (algorithm, episode, mean
+and std of eval_reward and eval_error, number of seeds) and ``<name>.png`` (log x-axis), and prints
+a table of the final values and of the real episodes each algorithm needed to reach thresholds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import yaml
+
+
+def load_runs(sweep: Path) -> dict[str, list[list[dict]]]:
+    runs: dict[str, list[list[dict]]] = defaultdict(list)
+    for metrics in sorted(sweep.glob("*/metrics.csv")):
+        overrides = yaml.safe_load((metrics.parent / ".hydra" / "overrides.yaml").read_text())
+        kv = dict(o.split("=", 1) for o in overrides)
+        algorithm = kv.get("algorithm", "reps")
+        with open(metrics) as f:
+            rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
+        runs[algorithm].append([r for r in rows if "eval_reward" in r])
+    return runs
+
+
+def curve(rows_per_seed: list[list[dict]], key: str) -> list[tuple[float, float, float, int]]:
+    by_episode: dict[float, list[float]] = defaultdict(list)
+    for rows in rows_per_seed:
+        for r in rows:
+            by_episode[r["episode"]].append(r[key])
+    out = []
+    for ep in sorted(by_episode):
+        v = by_episode[ep]
+        m = sum(v) / len(v)
+        s = math.sqrt(sum((x - m) ** 2 for x in v) / len(v))
+        out.append((ep, m, s, len(v)))
+    return out
+
+
+def episodes_to_reach(points, threshold: float) -> float:
+    """First episode where the mean error is at most ``threshold`` (nan: never)."""
+    for ep, m, _, _ in points:
+        if m <= threshold:
+            return ep
+    return float("nan")
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("sweep", type=Path)
+    p.add_argument("--name", required=True)
+    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    p.add_argument("--thresholds", type=float, nargs="*", default=[1.0, 0.5, 0.3])
+    a = p.parse_args(argv)
+    runs = load_runs(a.sweep)
+    if not runs:
+        raise SystemExit(f"no */metrics.csv under {a.sweep}")
+    a.out.mkdir(parents=True, exist_ok=True)
+    with open(a.out / f"{a.name}.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["algorithm", "episode", "reward_mean", "reward_std", "error_mean", "error_std", "seeds"])
+        for algo, seeds in sorted(runs.items()):
+            for (ep, rm, rs, n), (_, em, es, _) in zip(curve(seeds, "eval_reward"), curve(seeds, "eval_error")):
+                w.writerow([algo, int(ep), f"{rm:.5g}", f"{rs:.5g}", f"{em:.5g}", f"{es:.5g}", n])
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    for algo, seeds in sorted(runs.items()):
+        for ax, key in zip(axes, ("eval_reward", "eval_error")):
+            pts = curve(seeds, key)
+            ep = [max(x[0], 1) for x in pts]
+            m = [x[1] for x in pts]
+            s = [x[2] for x in pts]
+            ax.plot(ep, m, label=f"{algo} ({len(seeds)} seeds)")
+            ax.fill_between(ep, [a_ - b for a_, b in zip(m, s)], [a_ + b for a_, b in zip(m, s)], alpha=0.2)
+            ax.set_xscale("log")
+            ax.set_xlabel("real episodes")
+            ax.set_ylabel(key.replace("_", " "))
+    axes[0].legend()
+    axes[1].set_yscale("log")
+    fig.suptitle(a.name)
+    fig.tight_layout()
+    fig.savefig(a.out / f"{a.name}.png", dpi=110)
+
+    head = "| algorithm | seeds | final episode | final eval reward | final eval error (m) | " + " | ".join(
+        f"episodes to error <= {t}" for t in a.thresholds
+    ) + " |"
+    print(head)
+    print("|" + " --- |" * (5 + len(a.thresholds)))
+    for algo, seeds in sorted(runs.items()):
+        rew, err = curve(seeds, "eval_reward"), curve(seeds, "eval_error")
+        reach = " | ".join(f"{episodes_to_reach(err, t):.0f}" for t in a.thresholds)
+        print(
+            f"| {algo} | {len(seeds)} | {rew[-1][0]:.0f} | {rew[-1][1]:.3f} +- {rew[-1][2]:.3f} | "
+            f"{err[-1][1]:.3f} +- {err[-1][2]:.3f} | {reach} |"
+        )
+    print(f"wrote {a.out / (a.name + '.csv')} and {a.out / (a.name + '.png')}")
+
+
+if __name__ == "__main__":
+    main()

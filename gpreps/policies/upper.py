@@ -1,0 +1,267 @@
+"""Linear-Gaussian upper-level policy pi(omega | s) (paper eq. 6).
+
+    pi(omega | s) = N(omega | a + A s, Sigma)
+
+Symbols (see docs/shapes.md):
+
+| symbol  | shape    | meaning                                               |
+| ------- | -------- | ----------------------------------------------------- |
+| `s`     | (C,)     | context                                               |
+| `omega` | (W,)     | lower-level policy parameters                         |
+| `a`     | (W,)     | offset of the mean                                    |
+| `A`     | (W, C)   | linear context gain of the mean                       |
+| `Sigma` | (W, W)   | exploration covariance (symmetric positive definite)  |
+| `w_i`   | (N,)     | sample weights of a weighted ML fit (REPS, paper eq. 5) |
+
+`fit` is the weighted maximum-likelihood step of REPS ("Learning Upper-Level Policies"):
+weighted least squares for [a, A] and the weighted (ML, i.e. biased) covariance of the
+residuals for Sigma.
+
+Regularisation of `fit` (documented guard against collapse):
+
+* ridge on A: ``ridge * Var_uniform(s_k)`` is added to the k-th diagonal entry of the weighted
+  context scatter matrix, i.e. the ridge is relative to the (unweighted) spread of the contexts
+  and so does not depend on their units. The offset ``a`` is never penalised. The solve uses a
+  pseudo-inverse, so directions without weighted spread (std below 1e-10 max |s|) get A = 0.
+* Sigma floor: every eigenvalue of the fitted Sigma is clipped from below at
+  ``max(min_variance, 1e-12 * largest eigenvalue)``; ``min_variance`` is absolute (in squared
+  omega units), the relative part only keeps the Cholesky factor well conditioned. With all
+  weight on one sample the residual covariance is 0 and Sigma becomes ``min_variance * I``.
+
+The policy computes in the dtype and on the device of its parameters (float64 recommended);
+inputs are converted to them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import torch
+from torch import Tensor
+
+from gpreps.errors import ConfigError, ShapeError, check_positive, check_shape
+
+__all__ = ["LinearGaussianPolicy"]
+
+_REL_EIG_FLOOR = 1e-12
+
+
+def _check_finite(name: str, tensor: Tensor) -> None:
+    bad = int((~torch.isfinite(tensor)).sum())
+    if bad:
+        raise ConfigError(f"{name} has {bad} non-finite entries")
+
+
+class LinearGaussianPolicy:
+    """pi(omega | s) = N(a + A s, Sigma) (paper eq. 6).
+
+    Args:
+        a: (W,) mean offset.
+        A: (W, C) context gain.
+        Sigma: (W, W) symmetric positive definite covariance (symmetrised on entry).
+        min_variance: absolute eigenvalue floor used by `fit` (see module docstring).
+    """
+
+    def __init__(self, a: Tensor, A: Tensor, Sigma: Tensor, min_variance: float = 1e-8) -> None:
+        check_positive("min_variance", min_variance, allow_zero=True)
+        self.min_variance = float(min_variance)
+        self._set(a, A, Sigma)
+
+    # ------------------------------------------------------------------ construction
+    def _set(self, a: Tensor, A: Tensor, Sigma: Tensor) -> None:
+        if a.ndim != 1:
+            raise ShapeError(f"a has shape {tuple(a.shape)}, expected (W,)")
+        W = a.shape[0]
+        if A.ndim != 2 or A.shape[0] != W:
+            raise ShapeError(f"A has shape {tuple(A.shape)}, expected ({W}, C)")
+        check_shape("Sigma", Sigma, (W, W))
+        dtype = torch.promote_types(torch.promote_types(a.dtype, A.dtype), Sigma.dtype)
+        if not dtype.is_floating_point:
+            dtype = torch.get_default_dtype()
+        device = a.device
+        a, A, Sigma = (t.detach().to(device=device, dtype=dtype) for t in (a, A, Sigma))
+        for name, t in (("a", a), ("A", A), ("Sigma", Sigma)):
+            _check_finite(name, t)
+        Sigma = 0.5 * (Sigma + Sigma.transpose(-1, -2))
+        L, info = torch.linalg.cholesky_ex(Sigma)
+        if int(info) != 0:
+            raise ConfigError("Sigma is not positive definite")
+        self.a, self.A, self.Sigma, self._chol = a.clone(), A.clone(), Sigma, L
+
+    @classmethod
+    def isotropic(
+        cls, mean: Tensor, std: Tensor | float, context_dim: int, min_variance: float = 1e-8
+    ) -> LinearGaussianPolicy:
+        """Context-independent policy: a = mean, A = 0 (W, C), Sigma = diag(std^2).
+
+        Args:
+            mean: (W,) mean.
+            std: (W,) or scalar standard deviation (> 0).
+            context_dim: C >= 0.
+        """
+        if mean.ndim != 1:
+            raise ShapeError(f"mean has shape {tuple(mean.shape)}, expected (W,)")
+        check_positive("context_dim", context_dim, allow_zero=True)
+        dtype = mean.dtype if mean.dtype.is_floating_point else torch.float64
+        mean = mean.to(dtype)
+        std_t = torch.as_tensor(std, dtype=dtype, device=mean.device)
+        if std_t.ndim == 0:
+            std_t = std_t.expand(mean.shape[0])
+        check_shape("std", std_t, (mean.shape[0],))
+        if not bool((std_t > 0).all()):
+            raise ConfigError(f"std={std_t.tolist()} is out of range: every entry must be > 0")
+        A = torch.zeros(mean.shape[0], int(context_dim), dtype=dtype, device=mean.device)
+        return cls(mean, A, torch.diag(std_t**2), min_variance=min_variance)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def context_dim(self) -> int:
+        """C."""
+        return self.A.shape[1]
+
+    @property
+    def omega_dim(self) -> int:
+        """W."""
+        return self.a.shape[0]
+
+    @property
+    def scale_tril(self) -> Tensor:
+        """(W, W) lower Cholesky factor of Sigma."""
+        return self._chol
+
+    def _contexts(self, contexts: Tensor, name: str = "contexts") -> Tensor:
+        if contexts.ndim < 1 or contexts.shape[-1] != self.context_dim:
+            raise ShapeError(
+                f"{name} has shape {tuple(contexts.shape)}, expected (B..., {self.context_dim})"
+            )
+        return contexts.to(dtype=self.a.dtype, device=self.a.device)
+
+    # ------------------------------------------------------------------ distribution
+    def mean(self, contexts: Tensor) -> Tensor:
+        """Mean a + A s.  contexts: (B..., C) -> (B..., W)."""
+        s = self._contexts(contexts)
+        return self.a + s @ self.A.transpose(0, 1)
+
+    def sample(self, contexts: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """Draw omega ~ pi(. | s).  contexts: (B..., C) -> (B..., W).
+
+        Reproducible for a seeded ``generator`` (noise from ``torch.randn``).
+        """
+        mu = self.mean(contexts)
+        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
+        return mu + eps @ self._chol.transpose(0, 1)
+
+    def log_prob(self, contexts: Tensor, omegas: Tensor) -> Tensor:
+        """log pi(omega | s).  contexts: (B..., C), omegas: (B..., W) -> (B...,)."""
+        if omegas.ndim < 1 or omegas.shape[-1] != self.omega_dim:
+            raise ShapeError(
+                f"omegas has shape {tuple(omegas.shape)}, expected (B..., {self.omega_dim})"
+            )
+        diff = omegas.to(self.a) - self.mean(contexts)
+        flat = diff.reshape(-1, self.omega_dim).transpose(0, 1)
+        white = torch.linalg.solve_triangular(self._chol, flat, upper=False)
+        maha = (white**2).sum(0).reshape(diff.shape[:-1])
+        return -0.5 * (maha + self.omega_dim * math.log(2 * math.pi)) - self._half_logdet()
+
+    def _half_logdet(self) -> Tensor:
+        return torch.log(torch.diagonal(self._chol)).sum()
+
+    def entropy(self, contexts: Tensor) -> Tensor:
+        """Differential entropy 0.5 log det(2 pi e Sigma).  contexts: (B..., C) -> (B...,)."""
+        s = self._contexts(contexts)
+        h = 0.5 * self.omega_dim * (1.0 + math.log(2 * math.pi)) + self._half_logdet()
+        return h.expand(s.shape[:-1]).clone()
+
+    # ------------------------------------------------------------------ weighted ML
+    def fit(
+        self,
+        contexts: Tensor,
+        omegas: Tensor,
+        weights: Tensor,
+        ridge: float = 1e-8,
+        min_variance: float | None = None,
+    ) -> LinearGaussianPolicy:
+        """Weighted maximum-likelihood fit of a, A, Sigma in place; returns ``self``.
+
+        Args:
+            contexts: (N, C).
+            omegas: (N, W).
+            weights: (N,) non-negative, not all zero (normalised internally).
+            ridge: relative ridge on A (see module docstring), >= 0.
+            min_variance: eigenvalue floor for Sigma; ``None`` uses ``self.min_variance``.
+        """
+        if contexts.ndim != 2:
+            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (N, C)")
+        N = contexts.shape[0]
+        check_shape("contexts", contexts, (N, self.context_dim))
+        check_shape("omegas", omegas, (N, self.omega_dim))
+        check_shape("weights", weights, (N,))
+        check_positive("ridge", ridge, allow_zero=True)
+        floor = self.min_variance if min_variance is None else float(min_variance)
+        check_positive("min_variance", floor, allow_zero=True)
+        s, om, w = (
+            t.to(dtype=self.a.dtype, device=self.a.device) for t in (contexts, omegas, weights)
+        )
+        for name, t in (("contexts", s), ("omegas", om), ("weights", w)):
+            _check_finite(name, t)
+        if bool((w < 0).any()) or float(w.sum()) <= 0:
+            raise ConfigError("weights must be non-negative with a positive sum")
+        w = w / w.sum()
+
+        s_bar, om_bar = w @ s, w @ om
+        sc, oc = s - s_bar, om - om_bar
+        scatter = (sc * w[:, None]).transpose(0, 1) @ sc  # (C, C)
+        cross = (oc * w[:, None]).transpose(0, 1) @ sc  # (W, C)
+        if self.context_dim > 0:
+            spread = s.var(dim=0, unbiased=False) if N > 1 else torch.zeros_like(s_bar)
+            scatter = scatter + torch.diag(ridge * spread)
+            # directions whose weighted spread is at round-off level (std < 1e-10 |s|) get A = 0
+            atol = 1e-20 * float((s**2).max()) + torch.finfo(s.dtype).tiny
+            A = cross @ torch.linalg.pinv(scatter, hermitian=True, atol=atol, rtol=1e-12)
+        else:
+            A = cross
+        a = om_bar - A @ s_bar
+        resid = om - a - s @ A.transpose(0, 1)
+        Sigma = (resid * w[:, None]).transpose(0, 1) @ resid
+        Sigma = 0.5 * (Sigma + Sigma.transpose(0, 1))
+        evals, evecs = torch.linalg.eigh(Sigma)
+        lo = max(floor, _REL_EIG_FLOOR * float(evals.max().clamp_min(0.0)))
+        lo = max(lo, torch.finfo(evals.dtype).tiny)
+        Sigma = (evecs * evals.clamp_min(lo)) @ evecs.transpose(0, 1)
+        self._set(a, A, 0.5 * (Sigma + Sigma.transpose(0, 1)))
+        return self
+
+    # ------------------------------------------------------------------ state
+    def state_dict(self) -> dict[str, Tensor]:
+        """Plain tensors: a (W,), A (W, C), Sigma (W, W), min_variance ()."""
+        return {
+            "a": self.a.clone(),
+            "A": self.A.clone(),
+            "Sigma": self.Sigma.clone(),
+            "min_variance": torch.tensor(self.min_variance, dtype=torch.float64),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Tensor]) -> None:
+        """Restore from `state_dict` (shapes may differ from the current ones)."""
+        missing = {"a", "A", "Sigma"} - set(state)
+        if missing:
+            raise ConfigError(f"state dict lacks {sorted(missing)}")
+        if "min_variance" in state:
+            mv = float(state["min_variance"])
+            check_positive("min_variance", mv, allow_zero=True)
+            self.min_variance = mv
+        self._set(state["a"], state["A"], state["Sigma"])
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, Tensor]) -> LinearGaussianPolicy:
+        """Build a policy from `state_dict` output."""
+        mv = float(state["min_variance"]) if "min_variance" in state else 1e-8
+        return cls(state["a"], state["A"], state["Sigma"], min_variance=mv)
+
+    def copy(self) -> LinearGaussianPolicy:
+        """Independent deep copy."""
+        return LinearGaussianPolicy(self.a, self.A, self.Sigma, min_variance=self.min_variance)
+
+    def __repr__(self) -> str:
+        return f"LinearGaussianPolicy(omega_dim={self.omega_dim}, context_dim={self.context_dim})"

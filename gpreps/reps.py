@@ -1,0 +1,407 @@
+"""Contextual episodic REPS: a pure dual solver and the stateful policy update around it.
+
+Paper: Kupcsik et al. (AAAI 2013), "Contextual Episodic REPS", eqs. (2)-(5); the dual is from
+Daniel et al. (2012). Symbols (shapes from docs/shapes.md):
+
+| symbol      | shape  | meaning                                                          |
+| ----------- | ------ | ---------------------------------------------------------------- |
+| `R_i`       | (N,)   | return R_{s omega} of sample i                                   |
+| `phi_i`     | (N, F) | context features phi(s_i) (`ContextFeatures`)                    |
+| `phi_hat`   | (F,)   | mean_i phi_i, the feature average to match (eq. 4)               |
+| `epsilon`   | ()     | bound on the relative entropy KL(p || q) (eq. 3)                 |
+| `eta`       | () > 0 | Lagrange multiplier of the KL bound                              |
+| `theta`     | (F,)   | multipliers of the feature constraint; V(s) = theta^T phi(s)     |
+| `w_i`       | (N,)   | sample weights p^[i] ∝ exp((R_i - V(s_i)) / eta) (eq. 5)         |
+
+The dual, minimised over eta > 0 and theta:
+
+    g(eta, theta) = eta eps + theta^T phi_hat
+                    + eta log( (1/N) sum_i exp((R_i - theta^T phi_i) / eta) )
+
+Facts the solver relies on (w the weights at (eta, theta), KL(w) = sum_i w_i log(N w_i)):
+
+* dg/dtheta = phi_hat - sum_i w_i phi_i, so the optimum matches the feature averages (eq. 4);
+* dg/deta = eps - KL(w), so at an interior optimum the KL bound (eq. 3) is active;
+* for fixed eta, g is convex in theta (a log-sum-exp), Hessian Cov_w(phi) / eta;
+* h(eta) = min_theta g(eta, theta) is convex, hence KL(eta) = eps - h'(eta) is non-increasing.
+
+Algorithm: returns are shifted by their max and divided by their std, features are centred and
+whitened (an SVD also drops collinear or constant directions). Under this affine change
+g_raw(std * eta', std * P theta') = max R + std * g'(eta', theta'), so the minimisers map back
+exactly and the weights are unchanged. In normalised units theta is found by a damped Newton
+method for each eta (warm-started), and eta by Brent's method on log eta for KL(eta) = eps
+after a bracketing search over decades. If KL stays below eps however small eta gets (eps at
+least the largest KL the feature constraint allows, e.g. eps >= log N with F = 0) the bound is
+inactive: the dual optimum is eta -> 0 and the solver returns the smallest eta it tried. If all
+returns are equal the optimum is eta -> infinity with uniform weights; `eta` is then ``inf``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from scipy.optimize import brentq
+from scipy.special import logsumexp
+from torch import Tensor
+
+from gpreps.errors import ConfigError, ShapeError, check_shape
+from gpreps.policies.upper import LinearGaussianPolicy
+
+__all__ = ["ContextFeatures", "ContextualREPS", "DualResult", "solve_dual"]
+
+logger = logging.getLogger(__name__)
+
+# All in normalised units (returns / std(R), whitened features).
+_LOG_ETA_MIN = math.log(1e-10)
+_LOG_ETA_MAX = math.log(1e10)
+_GRAD_TOL = 1e-10  # Newton stops when max |phi_hat - sum w phi| is below this
+_ACCEPT_TOL = 1e-7  # feature mismatch above this at the end means failure
+_DECADE = math.log(10.0)
+
+
+@dataclass
+class DualResult:
+    """Outcome of `solve_dual`.
+
+    Attributes:
+        weights: (N,) non-negative, summing to one (in the dtype/device of ``returns``).
+        eta: KL multiplier in raw return units (``inf`` when all returns are equal).
+        theta: (F,) value-function parameters, V(s) = theta^T phi(s), raw units.
+        kl: realised KL, sum_i w_i log(N w_i).
+        success: False if the optimiser failed (weights are then uniform).
+        message: what happened, for logs.
+    """
+
+    weights: Tensor
+    eta: float
+    theta: Tensor
+    kl: float
+    success: bool
+    message: str
+
+
+# ---------------------------------------------------------------------------- validation
+def _check_epsilon(epsilon: float) -> float:
+    try:
+        eps = float(epsilon)
+    except (TypeError, ValueError):
+        raise ConfigError(f"epsilon={epsilon!r} is not a number") from None
+    if not (math.isfinite(eps) and eps > 0):
+        raise ConfigError(f"epsilon={epsilon!r} is out of range: it must be finite and > 0")
+    return eps
+
+
+def _count_nonfinite(name: str, tensor: Tensor) -> None:
+    bad = int((~torch.isfinite(tensor)).sum())
+    if bad:
+        raise ValueError(f"{name} has {bad} non-finite entries (of {tensor.numel()})")
+
+
+# ---------------------------------------------------------------------------- numerics
+def _whiten(phi: np.ndarray) -> np.ndarray:
+    """Map (N, F) features to P (F, k) with (phi - mean) @ P centred, uncorrelated, unit variance.
+
+    Constant columns and collinear directions are dropped (k <= F).
+    """
+    N, F = phi.shape
+    if F == 0 or N < 2:
+        return np.zeros((F, 0))
+    x = phi - phi.mean(axis=0)
+    sd = x.std(axis=0)
+    keep = sd > 1e-13 * np.maximum(np.abs(phi).max(axis=0), 1e-300)
+    P = np.zeros((F, 0))
+    if keep.any():
+        xs = x[:, keep] / sd[keep]
+        _, S, Vt = np.linalg.svd(xs / math.sqrt(N), full_matrices=False)
+        rank = int((S > 1e-10 * S[0]).sum())
+        P = np.zeros((F, rank))
+        P[keep] = (Vt[:rank].T / S[:rank]) / sd[keep][:, None]
+    return P
+
+
+def _theta_newton(
+    r: np.ndarray, phi: np.ndarray, eta: float, theta: np.ndarray, max_iter: int = 100
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Minimise g(eta, .) over theta for fixed eta (normalised units, phi centred).
+
+    Returns (theta (k,), log-weights (N,), max |feature mismatch|).
+    """
+
+    def evaluate(th: np.ndarray) -> tuple[float, np.ndarray]:
+        z = (r - phi @ th) / eta
+        lse = float(logsumexp(z))
+        # phi_hat is 0 up to round-off, so g(eta, theta) = eta * lse + const
+        return eta * lse, z - lse
+
+    f, logw = evaluate(theta)
+    k = phi.shape[1]
+    if k == 0:
+        return theta, logw, 0.0
+    eye = np.eye(k)
+    for _ in range(max_iter):
+        w = np.exp(logw)
+        m = phi.T @ w
+        grad = -m
+        gmax = float(np.abs(grad).max())
+        if gmax <= _GRAD_TOL:
+            break
+        d = phi - m
+        H = (d.T * w) @ d / eta + (1e-10 / eta) * eye  # Cov_w(phi) / eta, damped
+        step = np.linalg.solve(H, -grad)
+        slope = float(grad @ step)
+        slack = 1e-14 * max(abs(f), 1e-300)  # accept round-off level increases near the optimum
+        t = 1.0
+        while True:
+            f_new, logw_new = evaluate(theta + t * step)
+            if f_new <= f + 1e-4 * t * slope + slack:
+                break
+            t *= 0.5
+            if t < 1e-12:
+                return theta, logw, gmax
+        theta, f, logw = theta + t * step, f_new, logw_new
+    w = np.exp(logw)
+    return theta, logw, float(np.abs(phi.T @ w).max())
+
+
+class _NormalisedDual:
+    """KL(eta) with theta*(eta) solved inside, warm-started from the last call."""
+
+    def __init__(self, r: np.ndarray, phi: np.ndarray) -> None:
+        self.r, self.phi = r, phi
+        self.log_n = math.log(r.shape[0])
+        self.theta = np.zeros(phi.shape[1])
+
+    def solve(self, log_eta: float) -> tuple[np.ndarray, float, float]:
+        """-> (log-weights (N,), KL, feature mismatch) at eta = exp(log_eta)."""
+        self.theta, logw, mismatch = _theta_newton(self.r, self.phi, math.exp(log_eta), self.theta)
+        kl = max(float(np.exp(logw) @ (logw + self.log_n)), 0.0)
+        return logw, kl, mismatch
+
+
+def _solve_normalised(
+    r: np.ndarray, phi: np.ndarray, eps: float
+) -> tuple[float, np.ndarray, np.ndarray, float, float, str]:
+    """Solve the dual in normalised units.
+
+    Returns (log eta, theta (k,), log-weights (N,), KL, feature mismatch, note).
+    Raises RuntimeError (or a scipy/numpy error) on failure.
+    """
+    dual = _NormalisedDual(r, phi)
+    log_eta = 0.0
+    logw, kl, mismatch = dual.solve(log_eta)
+    if kl == eps:
+        return log_eta, dual.theta, logw, kl, mismatch, "KL bound active"
+    if kl > eps:  # eta too small: walk up until KL <= eps
+        while kl > eps:
+            lo, log_eta = log_eta, log_eta + _DECADE
+            if log_eta > _LOG_ETA_MAX:
+                raise RuntimeError(f"KL={kl:.3g} > epsilon even at the largest eta")
+            logw, kl, mismatch = dual.solve(log_eta)
+        hi = log_eta
+    else:  # walk down until KL >= eps, or KL stops growing (bound inactive)
+        while kl < eps:
+            hi, log_eta, prev = log_eta, log_eta - _DECADE, kl
+            logw, kl, mismatch = dual.solve(log_eta)
+            if kl < eps and (log_eta <= _LOG_ETA_MIN or kl - prev <= 1e-12 * max(kl, 1.0)):
+                note = f"KL bound inactive: max KL {kl:.6g} < epsilon={eps:.6g}"
+                return log_eta, dual.theta, logw, kl, mismatch, note
+        lo = log_eta
+    root = brentq(lambda x: dual.solve(x)[1] - eps, lo, hi, xtol=1e-12, rtol=1e-12, maxiter=200)
+    logw, kl, mismatch = dual.solve(root)
+    return float(root), dual.theta, logw, kl, mismatch, "KL bound active"
+
+
+# ---------------------------------------------------------------------------- public solver
+def solve_dual(returns: Tensor, features: Tensor, epsilon: float) -> DualResult:
+    """Minimise the contextual REPS dual and return the sample weights (paper eq. 5).
+
+    Args:
+        returns: (N,) finite returns R_i.
+        features: (N, F) context features phi(s_i); F may be 0. No constant feature needed.
+        epsilon: KL bound (> 0).
+
+    Returns:
+        DualResult with weights (N,), eta, theta (F,), realised KL, success, message.
+        Numerical failure gives ``success=False`` and uniform weights; it never raises.
+
+    Raises:
+        ConfigError: epsilon not finite and > 0.
+        ShapeError: returns not (N,) with N >= 1, or features not (N, F).
+        ValueError: non-finite returns or features (says how many).
+    """
+    eps = _check_epsilon(epsilon)
+    if returns.ndim != 1 or returns.shape[0] < 1:
+        raise ShapeError(f"returns has shape {tuple(returns.shape)}, expected (N,) with N >= 1")
+    N = returns.shape[0]
+    if features.ndim != 2:
+        raise ShapeError(f"features has shape {tuple(features.shape)}, expected ({N}, F)")
+    check_shape("features", features, (N, None))
+    _count_nonfinite("returns", returns)
+    _count_nonfinite("features", features)
+    F = features.shape[1]
+    w_dtype = returns.dtype if returns.dtype.is_floating_point else torch.float64
+    t_dtype = features.dtype if features.dtype.is_floating_point else torch.float64
+
+    def result(w: np.ndarray, eta: float, theta: np.ndarray, ok: bool, msg: str) -> DualResult:
+        w = np.clip(w, 0.0, None)
+        w = w / w.sum()
+        kl = float(np.sum(w[w > 0] * np.log(N * w[w > 0])))
+        return DualResult(
+            weights=torch.as_tensor(w, dtype=w_dtype, device=returns.device),
+            eta=float(eta),
+            theta=torch.as_tensor(theta, dtype=t_dtype, device=features.device),
+            kl=max(kl, 0.0),
+            success=ok,
+            message=msg,
+        )
+
+    R = returns.detach().to("cpu", torch.float64).numpy()
+    Phi = features.detach().to("cpu", torch.float64).numpy()
+    uniform, zeros = np.full(N, 1.0 / N), np.zeros(F)
+    shift, scale = float(R.max()), float(R.std())
+    if scale == 0.0 or scale <= 1e-14 * float(np.abs(R).max()):
+        return result(uniform, math.inf, zeros, True, "all returns equal: uniform weights")
+    r = (R - shift) / scale
+    P = _whiten(Phi)
+    phi = (Phi - Phi.mean(axis=0)) @ P
+    try:
+        log_eta, theta_n, logw, kl, mismatch, note = _solve_normalised(r, phi, eps)
+    except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError) as err:
+        logger.debug("REPS dual failed: %s", err)
+        return result(uniform, math.nan, zeros, False, f"dual optimisation failed: {err}")
+    w = np.exp(logw)
+    if not (np.isfinite(w).all() and w.sum() > 0):
+        return result(uniform, math.nan, zeros, False, "dual optimisation gave non-finite weights")
+    if mismatch > _ACCEPT_TOL:
+        msg = f"feature averages not matched (whitened mismatch {mismatch:.3g})"
+        return result(uniform, math.nan, zeros, False, msg)
+    if kl > eps * (1 + 1e-6):
+        return result(uniform, math.nan, zeros, False, f"KL={kl:.6g} exceeds epsilon={eps:.6g}")
+    eta = scale * math.exp(log_eta)
+    theta = scale * (P @ theta_n)
+    logger.debug("REPS dual: eta=%.6g kl=%.6g (%s)", eta, kl, note)
+    return result(w, eta, theta, True, f"{note}; KL={kl:.6g}, epsilon={eps:.6g}")
+
+
+# ---------------------------------------------------------------------------- features
+class ContextFeatures:
+    """Context features phi(s) of the REPS feature constraint (eq. 4), without a constant.
+
+    Kinds: ``"linear"`` phi = s (F = C); ``"quadratic"`` phi = [s, s_i s_j for i <= j]
+    (F = C + C (C + 1) / 2); ``"none"`` (F = 0, no context constraint).
+    Call on contexts (B..., C) -> (B..., F).
+    """
+
+    KINDS = ("linear", "quadratic", "none")
+
+    def __init__(self, kind: str = "linear") -> None:
+        if kind not in self.KINDS:
+            raise ConfigError(f"features={kind!r} is unknown; allowed kinds: {list(self.KINDS)}")
+        self.kind = kind
+
+    def num_features(self, context_dim: int) -> int:
+        """F for contexts of dimension C."""
+        C = int(context_dim)
+        return {"linear": C, "quadratic": C + C * (C + 1) // 2, "none": 0}[self.kind]
+
+    def __call__(self, contexts: Tensor) -> Tensor:
+        """contexts: (B..., C) -> features (B..., F)."""
+        if contexts.ndim < 1:
+            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (B..., C)")
+        if self.kind == "none":
+            return contexts.new_zeros((*contexts.shape[:-1], 0))
+        if self.kind == "linear":
+            return contexts.clone()
+        C = contexts.shape[-1]
+        i, j = torch.triu_indices(C, C, device=contexts.device)
+        return torch.cat([contexts, contexts[..., i] * contexts[..., j]], dim=-1)
+
+    def __repr__(self) -> str:
+        return f"ContextFeatures({self.kind!r})"
+
+
+# ---------------------------------------------------------------------------- update
+class ContextualREPS:
+    """One contextual REPS policy update: solve the dual, then weighted ML (eqs. 5, 6).
+
+    Args:
+        epsilon: KL bound (> 0).
+        features: a `ContextFeatures` kind (``"linear"``, ``"quadratic"``, ``"none"``) or an
+            instance.
+        min_variance: absolute eigenvalue floor of the fitted Sigma (see
+            `LinearGaussianPolicy.fit`).
+        ridge: relative ridge on the context gain A in the fit.
+    """
+
+    def __init__(
+        self,
+        epsilon: float = 1.0,
+        features: str | ContextFeatures = "linear",
+        min_variance: float = 1e-6,
+        ridge: float = 1e-8,
+    ) -> None:
+        self.epsilon = _check_epsilon(epsilon)
+        self.features = (
+            features if isinstance(features, ContextFeatures) else ContextFeatures(features)
+        )
+        if not (min_variance >= 0):
+            raise ConfigError(f"min_variance={min_variance!r} is out of range: it must be >= 0")
+        if not (ridge >= 0):
+            raise ConfigError(f"ridge={ridge!r} is out of range: it must be >= 0")
+        self.min_variance = float(min_variance)
+        self.ridge = float(ridge)
+
+    def init_policy(self, initial: LinearGaussianPolicy) -> LinearGaussianPolicy:
+        """The policy to start from: a copy of ``initial``."""
+        return initial.copy()
+
+    def update(
+        self, policy: LinearGaussianPolicy, contexts: Tensor, omegas: Tensor, returns: Tensor
+    ) -> dict[str, float]:
+        """Update ``policy`` in place from samples; returns statistics.
+
+        Args:
+            policy: the current policy (refitted in place unless the dual fails).
+            contexts: (N, C), omegas: (N, W), returns: (N,).
+
+        Returns:
+            {"kl", "eta", "entropy" (mean over ``contexts``), "ess" (1 / sum w^2),
+            "dual_success" (1.0 or 0.0)}. On dual failure the policy is left unchanged.
+        """
+        if contexts.ndim != 2:
+            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (N, C)")
+        N = contexts.shape[0]
+        check_shape("contexts", contexts, (N, policy.context_dim))
+        check_shape("omegas", omegas, (N, policy.omega_dim))
+        check_shape("returns", returns, (N,))
+        res = solve_dual(returns, self.features(contexts), self.epsilon)
+        w = res.weights.to(torch.float64)
+        ess = float(1.0 / (w**2).sum()) if bool(torch.isfinite(w).all()) else math.nan
+        if res.success:
+            policy.fit(
+                contexts, omegas, res.weights, ridge=self.ridge, min_variance=self.min_variance
+            )
+        else:
+            logger.warning("REPS dual failed, keeping the previous policy: %s", res.message)
+        return {
+            "kl": float(res.kl),
+            "eta": float(res.eta),
+            "entropy": float(policy.entropy(contexts).mean()),
+            "ess": ess,
+            "dual_success": 1.0 if res.success else 0.0,
+        }
+
+    def state_dict(self) -> dict[str, Any]:
+        """No state besides the configuration: an empty dict."""
+        return {}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        """Accepts what `state_dict` returned (nothing to restore)."""
+        if not isinstance(state, Mapping):
+            raise ConfigError(f"state={state!r} must be a mapping")

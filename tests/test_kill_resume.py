@@ -1,0 +1,30 @@
+"""Fault injection with real SIGKILLs of a training subprocess (experiments/kill_resume.py)."""
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "kill_resume.py"
+
+
+def load():
+    spec = importlib.util.spec_from_file_location("kill_resume", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_three_kills_lose_nothing(tmp_path, capsys):
+    rc = load().main(["--kills", "3", "--workdir", str(tmp_path), "--episodes", "400"])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "OK: 3 SIGKILLs, 400 episodes" in out
+
+
+@pytest.mark.slow
+def test_twenty_kills_in_a_row_lose_nothing(tmp_path, capsys):
+    rc = load().main(["--kills", "20", "--workdir", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert rc == 0, out
+    assert "OK: 20 SIGKILLs" in out

@@ -1,0 +1,303 @@
+"""Tests of the contextual REPS dual solver and update (paper eqs. 3-6).
+
+`solve_dual` is checked against an independent solver written here: the dual in a different
+normalisation (returns centred on their mean and divided by their range; raw features divided
+by their std, not centred or whitened), minimised jointly over (log eta, theta) with scipy's
+L-BFGS-B, then mapped back to raw units.
+
+Tolerances (where the KL bound is active): sum_i |w_i - w_ref_i| <= 1e-4, relative eta error
+<= 1e-4, theta error <= 1e-4 in units std(R) / std(phi) (typical agreement is 1e-8; the
+loosest cases are limited by L-BFGS-B's accuracy on heavy-tailed returns). Where the bound
+is inactive (the optimum is eta -> 0) only the weights are compared, sum |w - w_ref| <= 1e-3.
+Always: KL <= 1.01 eps, |sum_i w_i phi_i - phi_hat| <= 1e-6 std(phi), finite, w >= 0,
+sum w = 1.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy.optimize import minimize
+from scipy.special import logsumexp
+
+import gpreps.reps as reps_module
+from gpreps.errors import ConfigError, ShapeError
+from gpreps.policies.upper import LinearGaussianPolicy
+from gpreps.reps import ContextFeatures, ContextualREPS, DualResult, solve_dual
+
+DT = torch.float64
+
+
+def reference_dual(R: np.ndarray, Phi: np.ndarray, eps: float):
+    """Independent minimiser of g(eta, theta); returns raw-unit (eta, theta, weights)."""
+    N, F = Phi.shape
+    span = R.max() - R.min()
+    r = (R - R.mean()) / span
+    sd = Phi.std(axis=0)
+    ph = Phi / sd
+    ph_hat = ph.mean(axis=0)
+
+    def g(x):
+        eta, th = math.exp(x[0]), x[1:]
+        z = (r - ph @ th) / eta
+        lse = logsumexp(z)
+        w = np.exp(z - lse)
+        kl = w @ z - lse + math.log(N)
+        value = eta * eps + th @ ph_hat + eta * (lse - math.log(N))
+        grad = np.concatenate([[eta * (eps - kl)], ph_hat - ph.T @ w])  # d/dlog(eta), d/dtheta
+        return value, grad
+
+    res = minimize(
+        g,
+        np.zeros(1 + F),
+        jac=True,
+        method="L-BFGS-B",
+        bounds=[(-25.0, 25.0)] + [(None, None)] * F,
+        options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 5000, "maxcor": 30},
+    )
+    eta_r, th_r = math.exp(res.x[0]), res.x[1:]
+    z = (r - ph @ th_r) / eta_r
+    return span * eta_r, span * th_r / sd, np.exp(z - logsumexp(z))
+
+
+def make_problem(N: int, F: int, scale: float, offset: float, kind: str, seed: int):
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(-1.0, 1.0, (N, F))
+    if kind == "normal":
+        noise = rng.normal(size=N)
+    elif kind == "student_t":
+        noise = rng.standard_t(1.5, size=N)
+    else:  # "neg_lognormal"
+        noise = -np.exp(2.0 * rng.normal(size=N))
+    base = noise + (s @ rng.normal(size=F) if F else 0.0)
+    return offset + scale * base, s
+
+
+def check_invariants(res: DualResult, R: np.ndarray, Phi: np.ndarray, eps: float) -> np.ndarray:
+    w = res.weights.numpy()
+    assert res.success, res.message
+    assert np.isfinite(w).all() and (w >= 0).all()
+    assert abs(w.sum() - 1.0) <= 1e-12
+    assert res.kl <= eps * 1.01
+    kl = float(np.sum(w[w > 0] * np.log(len(w) * w[w > 0])))
+    assert abs(kl - res.kl) <= 1e-9
+    if Phi.shape[1]:
+        err = np.abs(w @ Phi - Phi.mean(axis=0)) / Phi.std(axis=0)
+        assert err.max() <= 1e-6
+        assert np.isfinite(res.theta.numpy()).all()
+    return w
+
+
+def compare_to_reference(res: DualResult, R: np.ndarray, Phi: np.ndarray, eps: float) -> None:
+    eta_ref, th_ref, w_ref = reference_dual(R, Phi, eps)
+    w = res.weights.numpy()
+    if "inactive" in res.message:
+        assert np.abs(w - w_ref).sum() <= 1e-3
+        return
+    assert np.abs(w - w_ref).sum() <= 1e-4
+    assert abs(res.eta / eta_ref - 1.0) <= 1e-4
+    if Phi.shape[1]:
+        err = np.abs(res.theta.numpy() - th_ref) * Phi.std(axis=0) / R.std()
+        assert err.max() <= 1e-4
+
+
+SCALES = [(1e-6, 0.0), (1.0, 0.0), (1e6, 0.0), (1.0, 1e6)]
+NS = [10, 1000, 10000]
+EPSILONS = [0.05, 0.5, 5.0]
+FS = [0, 1, 3]
+# Every (scale, N, eps) combination; F cycles so each F meets every scale, N and eps.
+GRID = [
+    (scale, off, N, FS[(i + j + k) % 3], eps)
+    for i, (scale, off) in enumerate(SCALES)
+    for j, N in enumerate(NS)
+    for k, eps in enumerate(EPSILONS)
+]
+
+
+@pytest.mark.parametrize(("scale", "offset", "N", "F", "eps"), GRID)
+def test_solve_dual_matches_independent_solver(scale, offset, N, F, eps):
+    R, Phi = make_problem(N, F, scale, offset, "normal", seed=N + F)
+    res = solve_dual(torch.tensor(R), torch.tensor(Phi), eps)
+    check_invariants(res, R, Phi, eps)
+    compare_to_reference(res, R, Phi, eps)
+
+
+@pytest.mark.parametrize("kind", ["student_t", "neg_lognormal"])
+@pytest.mark.parametrize(("N", "F", "eps"), [(10, 1, 0.5), (1000, 3, 0.05), (10000, 1, 5.0)])
+def test_heavy_tailed_returns(kind, N, F, eps):
+    R, Phi = make_problem(N, F, 1.0, 0.0, kind, seed=3)
+    res = solve_dual(torch.tensor(R), torch.tensor(Phi), eps)
+    check_invariants(res, R, Phi, eps)
+    compare_to_reference(res, R, Phi, eps)
+
+
+@pytest.mark.parametrize("eps", EPSILONS)
+@pytest.mark.parametrize("F", FS)
+def test_kl_bound_is_active_when_returns_vary(eps, F):
+    R, Phi = make_problem(1000, F, 1.0, 0.0, "normal", seed=11)
+    res = solve_dual(torch.tensor(R), torch.tensor(Phi), eps)
+    check_invariants(res, R, Phi, eps)
+    assert abs(res.kl - eps) <= 1e-6 * eps
+
+
+def test_features_of_any_scale_are_matched():
+    R, Phi = make_problem(500, 3, 1.0, 0.0, "normal", seed=5)
+    Phi = Phi * np.array([1e-6, 1.0, 1e6]) + np.array([0.0, 1e6, -3.0])
+    res = solve_dual(torch.tensor(R), torch.tensor(Phi), 0.5)
+    check_invariants(res, R, Phi, 0.5)
+
+
+def test_affine_invariance():
+    R, Phi = make_problem(200, 2, 1.0, 0.0, "normal", seed=6)
+    a = solve_dual(torch.tensor(R), torch.tensor(Phi), 0.3)
+    b = solve_dual(torch.tensor(1e3 * R - 7.0), torch.tensor(Phi), 0.3)
+    torch.testing.assert_close(a.weights, b.weights, rtol=1e-8, atol=1e-12)
+    assert b.eta == pytest.approx(1e3 * a.eta, rel=1e-8)
+    torch.testing.assert_close(b.theta, 1e3 * a.theta, rtol=1e-6, atol=1e-9)
+
+
+def test_all_equal_returns_give_uniform_weights():
+    res = solve_dual(torch.full((50,), 3.0, dtype=DT), torch.randn(50, 2, dtype=DT), 0.5)
+    assert res.success
+    torch.testing.assert_close(res.weights, torch.full((50,), 1 / 50, dtype=DT))
+    assert res.kl == 0.0 and math.isinf(res.eta)
+    assert res.theta.shape == (2,)
+
+
+def test_inactive_bound_puts_all_weight_on_the_best_sample():
+    R = torch.tensor([0.1, 2.0, -1.0, 0.5, 1.9, 0.0, 0.3, -0.2, 1.0, 0.7], dtype=DT)
+    res = solve_dual(R, torch.zeros(10, 0, dtype=DT), 5.0)  # eps > log N: cannot be active
+    assert res.success and "inactive" in res.message
+    assert float(res.weights[1]) >= 1 - 1e-6
+    assert res.kl == pytest.approx(math.log(10), abs=1e-5)
+
+
+def test_returns_that_depend_only_on_the_context_give_uniform_weights():
+    Phi = torch.rand(100, 2, dtype=DT)
+    res = solve_dual(Phi @ torch.tensor([1.0, -2.0], dtype=DT) + 4.0, Phi, 0.5)
+    assert res.success
+    torch.testing.assert_close(res.weights, torch.full((100,), 0.01, dtype=DT), atol=1e-8, rtol=0)
+    torch.testing.assert_close(res.theta, torch.tensor([1.0, -2.0], dtype=DT), atol=1e-6, rtol=0)
+
+
+def test_dtype_and_shapes_follow_inputs():
+    res = solve_dual(torch.randn(30), torch.randn(30, 2, dtype=DT), 0.5)
+    assert res.weights.dtype == torch.float32 and res.weights.shape == (30,)
+    assert res.theta.dtype == DT and res.theta.shape == (2,)
+
+
+@pytest.mark.parametrize("eps", [0.0, -1.0, math.nan, math.inf])
+def test_bad_epsilon(eps):
+    with pytest.raises(ConfigError, match="epsilon"):
+        solve_dual(torch.randn(5), torch.zeros(5, 0), eps)
+    with pytest.raises(ConfigError, match="epsilon"):
+        ContextualREPS(epsilon=eps)
+
+
+def test_bad_shapes_and_values():
+    with pytest.raises(ShapeError, match="returns"):
+        solve_dual(torch.randn(5, 1), torch.zeros(5, 0), 0.5)
+    with pytest.raises(ShapeError, match="returns"):
+        solve_dual(torch.randn(0), torch.zeros(0, 0), 0.5)
+    with pytest.raises(ShapeError, match=r"features .*\(5, \*\)"):
+        solve_dual(torch.randn(5), torch.zeros(4, 1), 0.5)
+    with pytest.raises(ShapeError, match="features"):
+        solve_dual(torch.randn(5), torch.zeros(5), 0.5)
+    R = torch.randn(6)
+    R[1], R[4] = math.nan, math.inf
+    with pytest.raises(ValueError, match="returns has 2 non-finite"):
+        solve_dual(R, torch.zeros(6, 0), 0.5)
+
+
+# ---------------------------------------------------------------------------- features
+@pytest.mark.parametrize(("kind", "F"), [("linear", 3), ("quadratic", 9), ("none", 0)])
+def test_feature_shapes(kind, F):
+    feats = ContextFeatures(kind)
+    s = torch.randn(4, 5, 3, dtype=DT)
+    out = feats(s)
+    assert out.shape == (4, 5, F) and feats.num_features(3) == F
+    assert out.dtype == DT
+
+
+def test_quadratic_feature_values():
+    s = torch.tensor([[2.0, 3.0]], dtype=DT)
+    expected = torch.tensor([[2.0, 3.0, 4.0, 6.0, 9.0]], dtype=DT)
+    torch.testing.assert_close(ContextFeatures("quadratic")(s), expected)
+
+
+def test_unknown_feature_kind():
+    with pytest.raises(ConfigError, match=r"'cubic'.*linear.*quadratic.*none"):
+        ContextFeatures("cubic")
+    with pytest.raises(ConfigError, match="cubic"):
+        ContextualREPS(features="cubic")
+
+
+# ---------------------------------------------------------------------------- update
+TARGET_B = torch.tensor([1.0, -1.0], dtype=DT)
+TARGET_A = torch.tensor([[2.0], [0.5]], dtype=DT)
+
+
+def toy_returns(s: torch.Tensor, om: torch.Tensor) -> torch.Tensor:
+    return -((om - TARGET_B - s @ TARGET_A.T) ** 2).sum(-1)
+
+
+def expected_return(policy: LinearGaussianPolicy) -> float:
+    """E_{s ~ U(-1, 1)} E_omega[R] = -E_s |mean(s) - target(s)|^2 - tr Sigma (quadrature)."""
+    s = torch.linspace(-1, 1, 2001, dtype=DT)[:, None]
+    err = policy.mean(s) - TARGET_B - s @ TARGET_A.T
+    return float(-(err**2).sum(-1).mean() - torch.trace(policy.Sigma))
+
+
+def test_update_improves_expected_return():
+    learner = ContextualREPS(epsilon=0.5, features="linear")
+    init = LinearGaussianPolicy.isotropic(torch.zeros(2, dtype=DT), 1.0, context_dim=1)
+    policy = learner.init_policy(init)
+    assert policy is not init
+    g = torch.Generator().manual_seed(0)
+    history = [expected_return(policy)]
+    for _ in range(6):
+        s = 2 * torch.rand(300, 1, generator=g, dtype=DT) - 1
+        om = policy.sample(s, generator=g)
+        stats = learner.update(policy, s, om, toy_returns(s, om))
+        assert set(stats) == {"kl", "eta", "entropy", "ess", "dual_success"}
+        assert stats["dual_success"] == 1.0
+        assert stats["kl"] == pytest.approx(0.5, rel=1e-6)
+        assert 1.0 <= stats["ess"] <= 300.0
+        history.append(expected_return(policy))
+    assert history[-1] > history[0] + 3.0  # from about -5.4 towards 0
+    assert all(b > a - 0.1 for a, b in zip(history[:-1], history[1:], strict=True))
+    assert expected_return(init) == history[0]  # the initial policy was not modified
+
+
+def test_failed_dual_keeps_the_policy(monkeypatch, caplog):
+    def failing(returns, features, epsilon):
+        n = returns.shape[0]
+        w = torch.full((n,), 1.0 / n, dtype=returns.dtype)
+        return DualResult(w, math.nan, torch.zeros(features.shape[1]), 0.0, False, "forced")
+
+    monkeypatch.setattr(reps_module, "solve_dual", failing)
+    learner = ContextualREPS(epsilon=0.5)
+    policy = LinearGaussianPolicy.isotropic(torch.zeros(2, dtype=DT), 1.0, context_dim=1)
+    before = policy.state_dict()
+    s = torch.rand(50, 1, dtype=DT)
+    om = policy.sample(s, generator=torch.Generator().manual_seed(1))
+    with caplog.at_level(logging.WARNING, logger="gpreps.reps"):
+        stats = learner.update(policy, s, om, toy_returns(s, om))
+    assert stats["dual_success"] == 0.0
+    assert "forced" in caplog.text
+    for key, value in policy.state_dict().items():
+        assert torch.equal(value, before[key])
+
+
+def test_update_shape_errors_and_state():
+    learner = ContextualREPS()
+    policy = LinearGaussianPolicy.isotropic(torch.zeros(2, dtype=DT), 1.0, context_dim=1)
+    with pytest.raises(ShapeError, match="omegas"):
+        learner.update(policy, torch.zeros(5, 1), torch.zeros(5, 3), torch.zeros(5))
+    with pytest.raises(ShapeError, match="returns"):
+        learner.update(policy, torch.zeros(5, 1), torch.zeros(5, 2), torch.zeros(4))
+    learner.load_state_dict(learner.state_dict())
