@@ -82,9 +82,9 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--kills", type=int, default=20)
     p.add_argument("--workdir", type=Path, default=Path("outputs/kill_resume"))
-    p.add_argument("--episodes", type=int, default=600)
+    p.add_argument("--episodes", type=int, default=1000)
     p.add_argument("--seed", type=int, default=0, help="seed of the kill times")
-    p.add_argument("--max-growth", type=int, default=40, help="most new episodes before a kill")
+    p.add_argument("--max-growth", type=int, default=30, help="most new episodes before a kill")
     p.add_argument("--max-delay", type=float, default=0.3, help="most s after that")
     a = p.parse_args(argv)
     rng = random.Random(a.seed)
@@ -109,9 +109,13 @@ def main(argv: list[str] | None = None) -> int:
         # stored a random number of new episodes, after a further random delay (mid-write,
         # mid-update or mid-checkpoint).
         grow, delay = rng.randint(1, a.max_growth), rng.uniform(0.0, a.max_delay)
-        while proc.poll() is None and stored(killed) < before + grow:
-            time.sleep(0.005)
-        time.sleep(delay)
+        try:
+            while proc.poll() is None and stored(killed) < before + grow:
+                time.sleep(0.005)
+            time.sleep(delay)
+        except BaseException:
+            proc.kill()
+            raise
         if proc.poll() is not None:
             if proc.returncode != 0:
                 print(proc.stderr.read().decode(), file=sys.stderr)

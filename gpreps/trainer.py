@@ -232,13 +232,15 @@ class Trainer:
         n = self.initial_episodes + (iteration - 1) * self.episodes_per_update
         return min(n, self.max_episodes)
 
-    def collect(self, index: int) -> Episode:
-        """Run and store real episode ``index`` (its randomness derives from seed and index)."""
+    def _draw(self, index: int) -> tuple[torch.Tensor, torch.Tensor, torch.Generator]:
+        """Context and omega of real episode ``index`` (randomness from seed and index)."""
         gen = derive_generator(self.seed, "episode", index)
         context = self.task.sample_contexts(1, gen)[0]
         with torch.no_grad():
             omega = self.policy.sample(context[None], gen)[0].to(torch.float64)
-        outcome, duration = self.task.execute(context, omega, gen)
+        return context, omega, gen
+
+    def _store(self, index, context, omega, outcome, duration) -> Episode:
         finite = all(bool(torch.isfinite(v).all()) for v in outcome.values())
         if finite:
             c = context.to(next(iter(outcome.values())).dtype)
@@ -253,6 +255,34 @@ class Trainer:
         ep = Episode(index, context, omega, reward, outcome, error, flags, failed, duration)
         self.store.append(ep)
         return ep
+
+    def collect(self, indices: range) -> list[Episode]:
+        """Run and store the real episodes ``indices``, each on disk before the next starts.
+
+        A task with ``batch_execution`` (a simulator) runs them as one batch, then stores them
+        one by one; a physical system runs one at a time.
+        """
+        if not getattr(self.task, "batch_execution", False) or len(indices) < 2:
+            out = []
+            for i in indices:
+                context, omega, gen = self._draw(i)
+                outcome, duration = self.task.execute(context, omega, gen)
+                out.append(self._store(i, context, omega, outcome, duration))
+            return out
+        draws = [self._draw(i) for i in indices]
+        contexts = torch.stack([d[0] for d in draws])
+        omegas = torch.stack([d[1] for d in draws])
+        outcome = self.task.simulate(contexts, omegas, draws[0][2])
+        return [
+            self._store(
+                i,
+                contexts[k],
+                omegas[k],
+                {f: v[k] for f, v in outcome.items()},
+                self.task.episode_duration,
+            )
+            for k, i in enumerate(indices)
+        ]
 
     def evaluate(self) -> dict[str, float]:
         """The policy mean on the task's fixed evaluation contexts (simulator, fixed noise)."""
@@ -309,10 +339,12 @@ class Trainer:
                 target = self.episodes_after(self.iteration + 1)
                 if self.iteration > 0 and target <= self.metrics[-1]["episode"]:
                     break  # budget used
-                for i in range(len(self.store), target):
-                    ep = self.collect(i)
-                    bar.update(1)
-                    bar.set_postfix(reward=f"{ep.reward:.3g}")
+                new = range(len(self.store), target)
+                step = 1 if not getattr(self.task, "batch_execution", False) else len(new)
+                for start in range(new.start, new.stop, max(step, 1)):
+                    eps = self.collect(range(start, min(start + step, new.stop)))
+                    bar.update(len(eps))
+                    bar.set_postfix(reward=f"{eps[-1].reward:.3g}")
                 self.update(target)
             return dict(self.metrics[-1])
         finally:

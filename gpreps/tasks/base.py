@@ -133,6 +133,10 @@ class Task(ABC):
     #: seconds of real experience one episode costs (for experience-based curves)
     episode_duration: float = 0.0
 
+    #: True for a simulator: the Trainer may run the new episodes of an update as one batched
+    #: ``simulate`` call (then stores them one by one). Never set it for a physical system.
+    batch_execution: bool = False
+
     # -- scoring (batched over any leading shape) ----------------------------------------
     @abstractmethod
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
