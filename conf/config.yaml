@@ -1,11 +1,11 @@
 # gpreps-train: compose one option per group, e.g. `gpreps-train task=cannon algorithm=reps seed=0`.
 defaults:
+  - _self_               # first, so that an experiment's values override the ones below
   - task: cannon
   - algorithm: reps
   - model: ${task}       # the task's forward-model graph (used by algorithm=gpreps)
   - logger: tensorboard
   - experiment: null     # a paper figure's overrides: experiment=<name> (conf/experiment/)
-  - _self_
 
 seed: 0
 

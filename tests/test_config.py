@@ -43,7 +43,7 @@ def test_every_logger_instantiates(logger, tmp_path):
 
 @pytest.mark.parametrize("experiment", options("experiment"))
 def test_every_experiment_composes(experiment, tmp_path):
-    cfg = compose_cfg([f"+experiment={experiment}", "logger=none"])
+    cfg = compose_cfg([f"experiment={experiment}", "logger=none"])
     build_trainer(cfg, tmp_path)
 
 

@@ -9,7 +9,7 @@ defaults:
 
 
 trainer:
-  max_episodes: 400
+  max_episodes: 1000
   progress: false
 
 hydra:
