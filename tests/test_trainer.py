@@ -47,7 +47,9 @@ def test_run_directory_layout(tmp_path):
     for key in ("episode", "eval_reward", "eval_error", "kl", "eta", "entropy"):
         assert key in header
     policy = load_policy(run / "policy.pt")
-    torch.testing.assert_close(policy.mean(torch.zeros(1, 2)), trainer.policy.mean(torch.zeros(1, 2)))
+    torch.testing.assert_close(
+        policy.mean(torch.zeros(1, 2)), trainer.policy.mean(torch.zeros(1, 2))
+    )
     assert any((run / "tb").iterdir())
 
 
@@ -90,3 +92,64 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path):
     (tmp_path / "run" / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(StoreError, match="checkpoint.pt cannot be loaded"):
         make(tmp_path, "algorithm=reps", "trainer.max_episodes=40")
+
+
+def test_gpreps_config_values_are_refused_before_any_episode(tmp_path):
+    with pytest.raises(ConfigError, match="samples"):
+        make(tmp_path, "algorithm=gpreps", "algorithm.source.samples=0")
+    with pytest.raises(ConfigError, match="trajectories"):
+        make(tmp_path, "algorithm=gpreps", "algorithm.source.trajectories=0")
+    with pytest.raises(ConfigError, match="num_inducing"):
+        make(tmp_path, "algorithm=gpreps", "model.nodes.release.gp.num_inducing=-3")
+
+
+def test_policy_that_does_not_match_the_task_is_refused(tmp_path):
+    with pytest.raises(Exception, match="shape|dimension"):
+        make(tmp_path, "task.initial_mean=[0.6,6.0,1.0]", "task.initial_std=[0.1,1.0,1.0]")
+
+
+def test_diverging_episodes_are_stored_flagged_and_not_learned_from(tmp_path):
+    from gpreps.sources import RealEpisodes
+    from gpreps.tasks.cannon import CannonTask
+    from gpreps.reps import ContextualREPS
+    from gpreps.trainer import Trainer
+
+    class Diverging(CannonTask):
+        def simulate(self, contexts, omegas, generator=None):
+            out = super().simulate(contexts, omegas, generator)
+            fast = omegas[..., 1] > 6.0  # "explodes" for fast shots
+            out["ball"] = torch.where(fast[..., None, None], torch.nan, out["ball"])
+            return out
+
+    seen = []
+
+    class Spy(RealEpisodes):
+        def samples(self, episodes, policy, task, generator):
+            seen.extend(e.index for e in episodes)
+            return super().samples(episodes, policy, task, generator)
+
+    t = Trainer(
+        Diverging(),
+        ContextualREPS(),
+        Spy(),
+        tmp_path,
+        max_episodes=40,
+        initial_episodes=20,
+        episodes_per_update=20,
+        progress=False,
+    )
+    t.run()
+    failed = [e.index for e in t.store if e.failed]
+    assert failed and len(t.store) == 40
+    assert not set(failed) & set(seen)
+    assert t.metrics[-1]["failed_episodes"] == len(failed)
+
+
+def test_foreign_policy_file_is_refused(tmp_path):
+    path = tmp_path / "policy.pt"
+    torch.save({"format": "gpreps-policy-v1", "class": "os.system", "state": {}}, path)
+    with pytest.raises(StoreError, match="outside gpreps"):
+        load_policy(path)
+    path.write_bytes(b"\x00garbage")
+    with pytest.raises(StoreError, match="cannot be loaded safely"):
+        load_policy(path)

@@ -24,7 +24,7 @@ from collections.abc import Mapping, Sequence
 
 import torch
 
-from gpreps.errors import ModelFitError
+from gpreps.errors import ConfigError, ModelFitError
 
 log = logging.getLogger(__name__)
 
@@ -56,6 +56,27 @@ class Node(ABC):
         return self
 
 
+class KnownNode(Node):
+    """A node whose function is known (no learning): subclass and override ``function``.
+
+    It predicts ``function(X)`` with variance ``noise_var`` (default 0: deterministic).
+    """
+
+    def __init__(self, name: str = "known", noise_var: float = 0.0) -> None:
+        self.name = name
+        self.noise_var = float(noise_var)
+
+    def function(self, X: torch.Tensor) -> torch.Tensor:
+        raise NotImplementedError(f"{type(self).__name__} must override function(X)")
+
+    def fit(self, X: torch.Tensor, Y: torch.Tensor) -> KnownNode:
+        return self
+
+    def predict(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        y = self.function(X)
+        return y, torch.full_like(y, self.noise_var)
+
+
 class GPNode(Node):
     """A sparse GP node (:class:`gpreps.models.sparse_gp.SparseGP`, one GP per output).
 
@@ -83,8 +104,14 @@ class GPNode(Node):
         self.angle_dims = list(angle_dims)
         self.max_points = max_points
         self.gp_kwargs = dict(gp or {})
+        if max_points is not None and int(max_points) < 1:
+            raise ConfigError(f"node {name!r}: max_points={max_points!r} must be >= 1")
+        from gpreps.models.sparse_gp import SparseGP
+
+        SparseGP(name=name, **self.gp_kwargs)  # validate the options now, before any episode
         self.model = None
         self._cache = None
+        self._workspace = None
         self._D = None
 
     @property
@@ -114,6 +141,7 @@ class GPNode(Node):
         if self.model is None:
             raise ModelFitError(f"node {self.name!r} is used before it was fitted")
         self._cache = self.model.cache.to(dtype=dtype, device=device)
+        self._workspace = None
         return self
 
     def predict(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -127,7 +155,15 @@ class GPNode(Node):
         return mean, var
 
     def sample(self, X: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        y = super().sample(X, noise)
+        from gpreps.models.sparse_gp import PredictWorkspace, sample_predictive
+
+        if self._cache is None:
+            raise ModelFitError(f"node {self.name!r} is used before it was fitted")
+        if self._workspace is None:
+            self._workspace = PredictWorkspace()  # scratch buffers reused across steps
+        y = sample_predictive(self._cache, X, noise, workspace=self._workspace)
+        if self.delta:
+            y = y + self._base(X)
         if self.angle_dims:
             a = y[..., self.angle_dims]
             y = y.clone()

@@ -1,0 +1,103 @@
+"""The rollout sampler against the true simulator (known nodes), shapes, seeds, drops."""
+
+import torch
+
+from gpreps.data import Episode
+from gpreps.models.graph import ForwardModelGraph, GPNode, KnownNode
+from gpreps.sampler import GaussianContexts, ModelRollouts
+from gpreps.tasks.cannon import CannonTask
+
+
+class TrueRelease(KnownNode):
+    def __init__(self, task):
+        super().__init__("release")
+        self.task = task
+
+    def function(self, X):
+        return self.task.launch_state(X)
+
+
+class TrueFlight(KnownNode):
+    def __init__(self, task):
+        super().__init__("flight")
+        self.task = task
+
+    def function(self, X):
+        return self.task.flight(X)[..., 1, :]
+
+
+def episodes(task, n=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    policy = task.initial_policy()
+    out = []
+    for i in range(n):
+        c = task.sample_contexts(1, g)[0]
+        w = policy.sample(c[None], g)[0]
+        o, _ = task.execute(c, w, g)
+        out.append(Episode(i, c, w, float(task.reward(o, c)), o))
+    return out
+
+
+def test_known_nodes_reproduce_the_true_expected_reward():
+    task = CannonTask(angle_noise=0.0, speed_noise=0.0)
+    graph = ForwardModelGraph({"release": TrueRelease(task), "flight": TrueFlight(task)})
+    src = ModelRollouts(graph, samples=6, trajectories=3, dtype="float64")
+    g = torch.Generator().manual_seed(1)
+    contexts = task.sample_contexts(6, g)
+    omegas = task.initial_policy().sample(contexts, g)
+    returns, dropped = src.expected_returns(task, contexts, omegas, g)
+    truth = task.reward(task.simulate(contexts, omegas), contexts)
+    torch.testing.assert_close(returns, truth, atol=1e-9, rtol=0)
+    assert dropped == 0
+
+
+def test_rollout_shapes_and_seeded_repeat():
+    task = CannonTask()
+    graph = ForwardModelGraph(
+        {
+            "release": GPNode(gp={"num_inducing": 10, "iterations": 20}),
+            "flight": GPNode(delta=True, max_points=200, gp={"num_inducing": 10, "iterations": 20}),
+        }
+    )
+    eps = episodes(task)
+    src = ModelRollouts(graph, samples=7, trajectories=4)
+    policy = task.initial_policy()
+    a = src.samples(eps, policy, task, torch.Generator().manual_seed(3))
+    b = src.samples(eps, policy, task, torch.Generator().manual_seed(3))
+    assert a.contexts.shape == (7, 2) and a.omegas.shape == (7, 2) and a.returns.shape == (7,)
+    torch.testing.assert_close(a.returns, b.returns)
+    out = task.rollout(
+        graph.to(dtype=torch.float32),
+        a.contexts.float(),
+        a.omegas.float(),
+        4,
+        torch.Generator().manual_seed(0),
+    )
+    assert out["ball"].shape == (7, 4, task.steps + 1, 4)
+    assert out["ball"].dtype == torch.float32
+
+
+def test_non_finite_trajectories_are_dropped_and_counted():
+    task = CannonTask(angle_noise=0.0, speed_noise=0.0)
+
+    class Exploding(TrueFlight):
+        def function(self, X):
+            y = super().function(X)
+            return torch.where(X[..., :1] > 2.0, torch.full_like(y, float("nan")), y)
+
+    graph = ForwardModelGraph({"release": TrueRelease(task), "flight": Exploding(task)})
+    src = ModelRollouts(graph, samples=4, trajectories=2, dtype="float64")
+    contexts = torch.tensor([[4.0, 0.0]] * 4, dtype=torch.float64)
+    omegas = torch.tensor([[0.6, 2.0], [0.6, 2.0], [0.6, 9.0], [0.6, 9.0]], dtype=torch.float64)
+    returns, dropped = src.expected_returns(task, contexts, omegas, torch.Generator())
+    assert dropped == 4  # both trajectories of the two fast shots pass x = 2 m
+    assert torch.isfinite(returns[:2]).all() and torch.isnan(returns[2:]).all()
+
+
+def test_gaussian_context_model_matches_moments():
+    g = torch.Generator().manual_seed(0)
+    c = torch.randn(5000, 2, generator=g, dtype=torch.float64) * torch.tensor([2.0, 0.5]) + 3
+    m = GaussianContexts().fit(c, None)
+    s = m.sample(20000, g)
+    torch.testing.assert_close(s.mean(0), c.mean(0), atol=0.05, rtol=0)
+    torch.testing.assert_close(s.std(0), c.std(0), atol=0.05, rtol=0)
