@@ -2,7 +2,7 @@
 defaults:
   - _self_               # first, so that an experiment's values override the ones below
   - task: cannon
-  - algorithm: reps
+  - algorithm: gpreps
   - model: ${task}       # the task's forward-model graph (used by algorithm=gpreps)
   - logger: tensorboard
   - experiment: null     # a paper figure's overrides: experiment=<name> (conf/experiment/)
@@ -10,7 +10,7 @@ defaults:
 seed: 0
 
 trainer:
-  max_episodes: 400      # budget of real episodes
+  max_episodes: ${algorithm.max_episodes}   # budget of real episodes (default: the algorithm's)
   eval_every: 1          # evaluate the policy mean every this many updates
   progress: true         # progress bar over real episodes
 

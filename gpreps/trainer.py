@@ -346,10 +346,20 @@ class Trainer:
                     bar.update(len(eps))
                     bar.set_postfix(reward=f"{eps[-1].reward:.3g}")
                 self.update(target)
+            self._final_figure()
             return dict(self.metrics[-1])
         finally:
             bar.close()
             self.logger.close()
+
+    def _final_figure(self) -> None:
+        """The task's figure of the final policy: TensorBoard and ``<run_dir>/final.png``."""
+        with torch.no_grad():
+            fig = self.task.figure(self.policy)
+        if fig is None:
+            return
+        fig.savefig(self.run_dir / "final.png", dpi=110)
+        self.logger.log_figure(int(self.metrics[-1]["episode"]), "final_policy", fig)
 
     def update(self, episodes: int) -> dict[str, float]:
         """One policy update using the first ``episodes`` stored episodes."""

@@ -9,3 +9,4 @@ source:
   gp: {num_inducing: 50, approximation: fitc, iterations: 150}
 initial_episodes: 10
 episodes_per_update: 1
+max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

@@ -12,3 +12,4 @@ source:
   device: cpu
 initial_episodes: 10
 episodes_per_update: 1
+max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

@@ -8,3 +8,4 @@ source:
   window: 200              # most recent real episodes used per update
 initial_episodes: 20
 episodes_per_update: 20
+max_episodes: 1000       # default budget of real episodes (trainer.max_episodes)

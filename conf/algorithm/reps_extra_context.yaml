@@ -9,3 +9,4 @@ source:
   contexts_per_episode: 10
 initial_episodes: 20
 episodes_per_update: 20
+max_episodes: 1000       # default budget of real episodes (trainer.max_episodes)

@@ -150,6 +150,10 @@ class Task(ABC):
         """Task flags (e.g. ``{"fell": (B...,)}`` in {0, 1}); default none."""
         return {}
 
+    def figure(self, policy):
+        """A figure of the policy's behaviour for the logs (default: none)."""
+        return None
+
     # -- models (GPREPS) -----------------------------------------------------------------
     def model_graph(self, **kwargs):
         """The decomposed forward model GPREPS learns for this task (see gpreps.models.graph)."""
