@@ -1,27 +1,47 @@
-"""The "best achievable" line of the throwing task: CMA-ES on the true simulator, per target.
+"""The "best achievable" line of the throwing task: CMA-ES per target, on the true simulator.
 
 For every target of the evaluation grid (``task.eval_contexts()``) CMA-ES (``cmaes.CMA``)
-optimises omega (41: the 4 x 10 DMP weights and the release time) directly on the simulator,
-in normalised coordinates ``omega = omega0 + scale * z``. ``scale`` makes a unit step of every
-entry comparable: a DMP weight's scale moves its joint's desired trajectory by at most
-``--weight-rad`` rad (see :meth:`ThrowingTask.weight_scale`), the release time's is
-``--release-s`` s. The populations of all targets go into ONE batched ``task.simulate`` call per
-generation; since the throw does not depend on the target, every simulated throw is also
-scored against every other target and the best throw known for each target is kept (that
-throw seeds the target's restarts).
+optimises omega (41: the 4 x 10 DMP weights and the release time) in normalised coordinates
+``omega = omega0 + scale * z`` (``scale``: :meth:`ThrowingTask.omega_scale`, a unit step of a
+weight moves its joint's desired trajectory by at most ``--weight-rad`` rad, of the release time
+``--release-s`` s). The populations of all targets go into ONE batched call per generation;
+the throw does not depend on the target, so every throw is also scored against every other
+target and the best throw known for each target seeds that target's restarts.
 
-CMA-ES minimises ``-reward + margin_weight * sum_t m_t`` where ``m_t`` is the distance of the
-CoP outside the foot shrunk by ``--margin`` m at each end (linear, so that the optimum lies
-strictly inside the foot: the task's own penalty is quadratic and flat at the border, so
-without it CMA-ES ends on throws that touch the border and count as falls). Reported are the
-task's own error, fall flag and reward of the best throw per target (best = no fall first,
-then the highest reward).
+Two phases:
 
-    .venv/bin/python experiments/throwing_oracle.py --generations 400 --popsize 16 \
-        --out experiments/results/throwing_oracle.csv
+1. Seeding (``--slsqp-iters``, :func:`slsqp_seed`): per target, near targets first, each
+   warm-started from the nearest one solved, SLSQP on the *desired* trajectory of the DMP
+   (perfect tracking: CoP from the rigid-body model along it, the ball released from the
+   desired hand state, torques = its inverse dynamics). It minimises error + c2 energy subject
+   to the CoP inside the foot shrunk by ``--surrogate-margin`` and the torques within
+   ``--torque-margin`` x the limits. The DMP is linear in its weights (start and goal upright),
+   so one evaluation is one batched inverse-dynamics call, about 20x cheaper than a simulation,
+   and the forward-difference Jacobian is one batched call of 41. This finds the coordinated
+   whole-body motions a balanced throw needs, which random search from the demonstration or
+   from standing does not find (see ``experiments/results/throwing_oracle.md``).
+   ``--surrogate-generations`` optionally runs CMA-ES on the same model afterwards.
+2. CMA-ES on the true simulator (``task.simulate``, ``--generations``), started from the best
+   throw per target. The reported numbers are the simulator's.
+
+Objective (minimised, Deb's feasibility rule): a throw whose CoP stays inside the foot shrunk by
+``--margin`` m at each end (and, in phase 1, whose torques stay inside the limits) is feasible
+and scores ``-reward``; every infeasible throw ranks below every feasible one, by its summed
+margin violation (m per step). The margin keeps the optimum strictly inside the foot: the task's
+own penalty is quadratic and flat at the border, so without it CMA-ES ends on throws that touch
+the border and count as falls. Reported: the task's own error, fall flag and reward of the best
+throw per target (best = no fall first, then the highest reward), re-simulated at the end.
+
+    .venv/bin/python experiments/throwing_oracle.py --slsqp-iters 120 --generations 100 \
+        --save-omegas run1.pt
+    .venv/bin/python experiments/throwing_oracle.py --init-omegas run1.pt --slsqp-iters 0 \
+        --generations 250 --seed 1 --out experiments/results/throwing_oracle.csv
+
+(the run in ``experiments/results/throwing_oracle.md``: 27 min on 2 shared cores; a target
+given by ``--init-omegas`` keeps its throw and skips phase 1).
 
 ``--targets 0,4,24`` runs a subset of the grid (indices into ``eval_contexts()``);
-``--set key=value`` overrides a task constant of ``conf/task/throwing.yaml`` (calibration).
+``--set key=value`` overrides a constant of ``conf/task/throwing.yaml`` (for calibration).
 """
 
 from __future__ import annotations
@@ -38,6 +58,7 @@ import yaml
 from cmaes import CMA
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
+from scipy.optimize import minimize
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -50,6 +71,100 @@ def build_task(overrides: list[str]):
     return instantiate(cfg)
 
 
+class Surrogate:
+    """Perfect-tracking outcome of a batch of omegas (see the module docstring, phase 1)."""
+
+    def __init__(self, task) -> None:
+        self.task = task
+        K = task.dmp.n_weights_per_dim
+        unit = torch.zeros(K, task.omega_dim, dtype=torch.float64)
+        unit[:, :K] = torch.eye(K, dtype=torch.float64)
+        y, yd, ydd = task.desired(unit)  # the response of joint 1 to each unit weight
+        self.R = torch.stack([y[..., 0], yd[..., 0], ydd[..., 0]])  # (3, K, T+1)
+        self.K = K
+
+    def __call__(self, omegas: torch.Tensor) -> tuple[dict, torch.Tensor]:
+        """``(outcome, torque excess (B,))``: torques beyond the limits (in units of the limit,
+        summed over steps and joints)."""
+        outcome, u, _ = self.evaluate(omegas)
+        lim = self.task.torque_limit.to(u)
+        return outcome, torch.relu(u.abs() / lim - 1.0).sum((-1, -2))
+
+    def evaluate(self, omegas: torch.Tensor):
+        """``(outcome, u (B, T, 4) unclipped, (F_x, F_y, tau_base) each (B, T))``; the ground
+        reaction as :meth:`ThrowingTask.centre_of_pressure` computes it (finite differences)."""
+        task = self.task
+        w = omegas[:, :-1].reshape(-1, 4, self.K)
+        q, qd, qdd = torch.einsum("bjk,skt->sbtj", w, self.R)
+        u = task.chain.inverse_dynamics(q[:, :-1], qd[:, :-1], qdd[:, :-1])
+        lim = task.torque_limit.to(u)
+        release = task.release_step(omegas)
+        b = torch.arange(len(omegas))
+        b0 = task.hand_state(q[b, release], qd[b, release])
+        outcome = {
+            "q": q,
+            "qd": qd,
+            "u": torch.maximum(torch.minimum(u, lim), -lim),
+            "ball": task.ball_flight(b0),
+            "release": release.to(omegas.dtype),
+        }
+        qdd_fd = (qd[:, 1:] - qd[:, :-1]) / task.control_dt
+        return outcome, u, task.chain.ground_reaction(q[:, :-1], qd[:, :-1], qdd_fd)
+
+
+def slsqp_seed(surrogate, target, z0, scale, omega0, a):
+    """Phase 1 for one target: SLSQP over the 40 weights (release time fixed by ``z0``) on the
+    perfect-tracking model: minimise error + c2 energy subject to the CoP inside the foot shrunk
+    by ``--surrogate-margin`` (as ``tau_base - x F_y`` inequalities, which also keep
+    ``F_y > 0``) and the inverse-dynamics torques inside ``--torque-margin`` x the limits.
+    Jacobians by forward differences, all 41 points in one batched call. Returns ``z (W,)``."""
+    task = surrogate.task
+    mg = task.chain.total_mass * task.gravity
+    lim = task.torque_limit
+    toe, heel = task.toe - a.surrogate_margin, task.heel - a.surrogate_margin
+    release_z = float(z0[-1])
+
+    def evaluate(Z: np.ndarray):
+        Zt = torch.from_numpy(np.concatenate([Z, np.full((len(Z), 1), release_z)], 1))
+        omegas = torch.from_numpy(omega0) + torch.from_numpy(scale) * Zt
+        outcome, u, (_, fy, tau) = surrogate.evaluate(omegas)
+        err = task.error(outcome, target.expand(len(Z), 2))
+        f = err + task.energy_cost * task.energy(outcome)
+        ulim = a.torque_margin * lim
+        c = torch.cat(
+            [
+                (toe * fy - tau) / mg,
+                (tau + heel * fy) / mg,
+                (1 - u / ulim).flatten(1),
+                (1 + u / ulim).flatten(1),
+            ],
+            -1,
+        )
+        return f.numpy(), c.numpy(), err.numpy()
+
+    cache: dict = {}
+
+    def fd(z: np.ndarray):
+        key = z.tobytes()
+        if key not in cache:
+            h = 1e-6
+            f, c, _ = evaluate(np.vstack([z[None], z[None] + h * np.eye(len(z))]))
+            cache.clear()
+            cache[key] = (f[0], (f[1:] - f[0]) / h, c[0], (c[1:] - c[0]).T / h)
+        return cache[key]
+
+    r = minimize(
+        lambda z: fd(z)[0],
+        z0[:-1].copy(),
+        jac=lambda z: fd(z)[1],
+        method="SLSQP",
+        constraints=[{"type": "ineq", "fun": lambda z: fd(z)[2], "jac": lambda z: fd(z)[3]}],
+        options={"maxiter": a.slsqp_iters, "ftol": 1e-7},
+    )
+    f, c, err = evaluate(r.x[None])
+    return np.concatenate([r.x, [release_z]]), float(err[0]), float(c.min()), int(r.nit)
+
+
 def margin_violation(task, outcome, margin: float) -> torch.Tensor:
     """``sum_t`` distance (m) of the CoP outside ``[-heel + margin, toe - margin]``: ``(B,)``."""
     cop = task.centre_of_pressure(outcome).clamp(-10.0, 10.0)
@@ -57,36 +172,145 @@ def margin_violation(task, outcome, margin: float) -> torch.Tensor:
     return out.sum(-1)
 
 
-def score_all(task, outcome, targets):
-    """reward, error, fell of every throw ``(B,)`` against every target ``(E, 2)``: ``(E, B)``."""
-    B, E = outcome["q"].shape[0], targets.shape[0]
+def cross_error(task, outcome, targets):
+    """The error of every throw ``(B,)`` for every target ``(E, 2)``: ``(E, B)``."""
+    B, E = outcome["ball"].shape[0], targets.shape[0]
     ctx = targets[:, None, :].expand(E, B, 2)
-    shaped = {k: v[None].expand(E, *v.shape) for k, v in outcome.items()}
-    error = task.error(shaped, ctx)
-    penalty = task.fall_penalty * task.balance_violation(outcome).sum(-1)
-    energy = task.energy_cost * task.energy(outcome)
-    reward = -error - penalty - energy
-    fell = task.flags(outcome, targets[:1].expand(B, 2))["fell"].bool()
-    return reward, error, fell.expand(E, B)
+    return task.error({"ball": outcome["ball"][None].expand(E, *outcome["ball"].shape)}, ctx)
+
+
+class Oracle:
+    """One CMA-ES per target over ``z``; the best throw known per target."""
+
+    def __init__(self, a, task, targets, idx, omega0, scale) -> None:
+        self.a, self.task, self.targets, self.idx = a, task, targets, idx
+        self.E, self.P, self.D = len(idx), a.popsize, task.omega_dim
+        self.omega0, self.scale = omega0.numpy(), scale.numpy()
+        self.best_z = np.zeros((self.E, self.D))
+        self.evaluations = {"surrogate": [0] * self.E, "simulator": [0] * self.E}
+        self.restarts = [0] * self.E
+
+    def to_omega(self, z: np.ndarray) -> torch.Tensor:
+        return torch.from_numpy(self.omega0 + self.scale * z)
+
+    def new_cma(self, e: int, mean: np.ndarray, sigma: float) -> CMA:
+        seed = self.a.seed * 100003 + self.idx[e] * 1009 + self.restarts[e]
+        return CMA(mean=mean.copy(), sigma=sigma, population_size=self.P, seed=seed)
+
+    def run(self, phase: str, generations: int, sigma0: float, evaluate) -> None:
+        """``evaluate(omegas (B, W)) -> (outcome, extra infeasibility (B,))``."""
+        a, E, P, D = self.a, self.E, self.P, self.D
+        # the throws to beat: the best so far, scored by this phase's evaluator
+        outcome, extra = evaluate(self.to_omega(self.best_z), self.targets)
+        task = self.task
+        violation = task.balance_violation(outcome)
+        bad0 = ((violation > 0).any(-1) | (extra > 0)).numpy()
+        err0 = task.error(outcome, self.targets).numpy()
+        reward0 = task.reward(outcome, self.targets).numpy()
+        best_key = np.where(bad0, -1e9, 0.0) + reward0  # -1e9 * infeasible + reward
+        stats = [dict(error=float(err0[e]), fell=bool(bad0[e])) for e in range(E)]
+        cmas = [self.new_cma(e, self.best_z[e], sigma0) for e in range(E)]
+        stale, cma_best = [0] * E, [math.inf] * E
+        ctx = self.targets.repeat_interleave(P, 0)
+        own = torch.arange(E).repeat_interleave(P)
+        t0 = time.time()
+        for gen in range(generations):
+            zs = np.stack([np.stack([c.ask() for _ in range(P)]) for c in cmas])  # (E, P, D)
+            zf = zs.reshape(E * P, D)
+            outcome, extra = evaluate(self.to_omega(zf), ctx)
+            task = self.task
+            violation = task.balance_violation(outcome)  # (E*P, T)
+            penalty = task.fall_penalty * violation.sum(-1) + task.energy_cost * task.energy(
+                outcome
+            )
+            bad = (violation > 0).any(-1) | (extra > 0)
+            mv = (margin_violation(task, outcome, a.margin) + extra).numpy()
+            own_err = task.error(outcome, ctx).numpy()
+            r_own = -own_err - penalty.numpy()
+            objective = np.where(mv > 0, 1e3 + mv, -r_own)
+            objective = np.where(np.isfinite(objective), objective, 1e12)
+            # every target's score of the feasible throws (the others rank last anyway)
+            key = np.full((E, E * P), -np.inf)
+            error = np.full((E, E * P), np.inf)
+            ok = torch.nonzero(~bad)[:, 0]
+            if len(ok):
+                sub = {k: v[ok] for k, v in outcome.items()}
+                err = cross_error(task, sub, self.targets)  # (E, n_ok)
+                error[:, ok.numpy()] = err.numpy()
+                key[:, ok.numpy()] = (-err - penalty[ok]).numpy()
+            own_bad = bad.numpy()
+            key[own.numpy(), np.arange(E * P)] = np.where(
+                own_bad, -1e9 + r_own, key[own.numpy(), np.arange(E * P)]
+            )
+            error[own.numpy(), np.arange(E * P)] = np.where(
+                own_bad, own_err, error[own.numpy(), np.arange(E * P)]
+            )
+            key = np.where(np.isfinite(key), key, -np.inf)
+            for e in range(E):
+                self.evaluations[phase][e] += P
+                j = int(np.argmax(key[e]))
+                if key[e, j] > best_key[e]:
+                    best_key[e] = key[e, j]
+                    self.best_z[e] = zf[j]
+                    stats[e] = dict(error=float(error[e, j]), fell=bool(bad[j]))
+                obj_e = objective[e * P : (e + 1) * P]
+                cmas[e].tell([(zs[e, p], float(obj_e[p])) for p in range(P)])
+                if obj_e.min() < cma_best[e] - 1e-4:
+                    cma_best[e], stale[e] = float(obj_e.min()), 0
+                else:
+                    stale[e] += 1
+                if cmas[e].should_stop() or stale[e] >= a.patience:
+                    self.restarts[e] += 1
+                    cmas[e] = self.new_cma(
+                        e, self.best_z[e], sigma0 * 0.5 ** (self.restarts[e] % 3)
+                    )
+                    stale[e], cma_best[e] = 0, math.inf
+            if gen % a.print_every == 0 or gen == generations - 1:
+                errs = np.array([s["error"] for s in stats])
+                print(
+                    f"{phase} gen {gen:5d} {time.time() - t0:7.0f}s  error mean {errs.mean():.3f}"
+                    f" max {errs.max():.3f}  infeasible {sum(s['fell'] for s in stats)}/{E}"
+                    f"  restarts {sum(self.restarts)}",
+                    flush=True,
+                )
 
 
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--generations", type=int, default=400)
+    ap.add_argument("--generations", type=int, default=150, help="on the true simulator")
+    ap.add_argument("--slsqp-iters", type=int, default=150, help="phase 1, per target")
+    ap.add_argument(
+        "--release-times",
+        type=float,
+        nargs="+",
+        default=[1.2, 1.0],
+        help="phase 1 tries these release times (s) in turn until the error is < --good",
+    )
+    ap.add_argument("--good", type=float, default=0.02, help="m: phase 1 stops trying here")
+    ap.add_argument("--torque-margin", type=float, default=0.9, help="phase 1: |u| <= this x limit")
+    ap.add_argument(
+        "--surrogate-generations", type=int, default=0, help="CMA-ES on the surrogate (phase 1b)"
+    )
     ap.add_argument("--popsize", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=str(ROOT / "experiments/results/throwing_oracle.csv"))
     ap.add_argument("--targets", default="", help="comma-separated indices into eval_contexts()")
-    ap.add_argument("--sigma", type=float, default=1.0, help="initial CMA-ES step size (in z)")
+    ap.add_argument("--sigma", type=float, default=1.0, help="phase 1 CMA-ES step size (in z)")
+    ap.add_argument("--sim-sigma", type=float, default=0.1, help="phase 2 CMA-ES step size")
     ap.add_argument("--weight-rad", type=float, default=0.1)
     ap.add_argument("--release-s", type=float, default=0.05)
-    ap.add_argument("--start", choices=["initial", "zero"], default="initial")
-    ap.add_argument("--margin", type=float, default=0.01)
-    ap.add_argument("--margin-weight", type=float, default=10.0)
+    ap.add_argument("--start", choices=["initial", "zero"], default="zero")
+    ap.add_argument("--margin", type=float, default=0.01, help="m, on the true simulator")
+    ap.add_argument("--surrogate-margin", type=float, default=0.02, help="m, in phase 1")
     ap.add_argument("--patience", type=int, default=60, help="generations without gain -> restart")
     ap.add_argument("--print-every", type=int, default=10)
     ap.add_argument("--save-omegas", default="", help="write the best omegas (.pt) here")
-    ap.add_argument("--init-omegas", default="", help="start from omegas saved by --save-omegas")
+    ap.add_argument(
+        "--init-omegas",
+        action="append",
+        default=[],
+        help="start from the omegas saved by --save-omegas (repeatable: the best per target)",
+    )
     ap.add_argument("--set", action="append", default=[], help="task constant key=value")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -95,103 +319,105 @@ def main(argv=None) -> None:
     all_targets = task.eval_contexts()
     idx = [int(i) for i in a.targets.split(",")] if a.targets else list(range(len(all_targets)))
     targets = all_targets[idx]
-    E, P, D = len(idx), a.popsize, task.omega_dim
-    if a.start == "initial":
-        omega0 = task.initial_omega()
-    else:
-        omega0 = task.initial_omega() * 0.0
-        omega0[-1] = task.initial_omega()[-1]
+    omega0 = task.initial_omega()
+    if a.start == "zero":  # standing still (balanced), the demonstration's release time
+        omega0 = torch.cat([torch.zeros_like(omega0[:-1]), omega0[-1:]])
     scale = task.omega_scale(a.weight_rad, a.release_s)
-    omega0_np, scale_np = omega0.numpy(), scale.numpy()
-
-    def to_omega(z: np.ndarray) -> torch.Tensor:
-        return torch.from_numpy(omega0_np + scale_np * z)
-
-    # best known throw per target (over every throw simulated, for any target)
-    best_key = np.full(E, -np.inf)  # -fell * 1e9 + reward
-    best_z = np.zeros((E, D))
-    best_stats = [dict(error=math.inf, fell=True, reward=-math.inf) for _ in range(E)]
-    start_means = [np.zeros(D) for _ in range(E)]
+    oracle = Oracle(a, task, targets, idx, omega0, scale)
+    loaded: set[int] = set()
     if a.init_omegas:
-        saved = torch.load(a.init_omegas)
-        for e, i in enumerate(idx):
-            om = saved["omegas"][saved["targets"].index(i)] if i in saved["targets"] else None
-            if om is not None:
-                start_means[e] = ((om - omega0) / scale).numpy()
-
-    def new_cma(e: int, mean: np.ndarray, sigma: float, restart: int) -> CMA:
-        return CMA(
-            mean=mean.copy(),
-            sigma=sigma,
-            population_size=P,
-            seed=a.seed * 100003 + idx[e] * 1009 + restart,
-        )
-
-    cmas = [new_cma(e, start_means[e], a.sigma, 0) for e in range(E)]
-    restarts = [0] * E
-    stale = [0] * E
-    cma_best = [math.inf] * E
-    evaluations = [0] * E
+        # every saved throw for a target is simulated; the best (no fall, then reward) is kept
+        cands = {e: [] for e in range(len(idx))}
+        for path in a.init_omegas:
+            saved = torch.load(path)
+            for e, i in enumerate(idx):
+                if i in saved["targets"]:
+                    j = saved["targets"].index(i)
+                    counts = {k: v[j] for k, v in saved.get("evaluations", {}).items()}
+                    cands[e].append((saved["omegas"][j], counts))
+        for e, cs in cands.items():
+            if not cs:
+                continue
+            oms = torch.stack([c[0] for c in cs])
+            ctx = targets[e].expand(len(cs), 2)
+            out = task.simulate(ctx, oms)
+            key = -1e9 * task.flags(out, ctx)["fell"] + task.reward(out, ctx)
+            best = int(key.argmax())
+            oracle.best_z[e] = ((oms[best] - omega0) / scale).numpy()
+            loaded.add(e)
+            for phase in oracle.evaluations:  # the runs before, all of them
+                oracle.evaluations[phase][e] += sum(c[1].get(phase, 0) for c in cs)
     t0 = time.time()
-    for gen in range(a.generations):
-        zs = np.stack([np.stack([c.ask() for _ in range(P)]) for c in cmas])  # (E, P, D)
-        omegas = to_omega(zs.reshape(E * P, D))
-        out = task.simulate(targets.repeat_interleave(P, 0), omegas)
-        reward, error, fell = score_all(task, out, targets)  # (E, E*P)
-        mv = margin_violation(task, out, a.margin)  # (E*P,)
-        own = torch.arange(E).repeat_interleave(P)
-        r_own = reward[own, torch.arange(E * P)]
-        objective = (-r_own + a.margin_weight * mv).numpy()
-        objective = np.where(np.isfinite(objective), objective, 1e12)
-        key = (-1e9 * fell.double() + reward).numpy()
-        key = np.where(np.isfinite(key), key, -np.inf)
-        zf = zs.reshape(E * P, D)
-        for e in range(E):
-            evaluations[e] += P
-            j = int(np.argmax(key[e]))
-            if key[e, j] > best_key[e]:
-                best_key[e] = key[e, j]
-                best_z[e] = zf[j]
-                best_stats[e] = dict(
-                    error=float(error[e, j]), fell=bool(fell[e, j]), reward=float(reward[e, j])
+    surrogate = Surrogate(task)
+    if a.slsqp_iters > 0:
+        # near targets first; each starts from the nearest target solved so far
+        order = sorted(range(len(idx)), key=lambda e: (float(targets[e, 0]), float(targets[e, 1])))
+        # targets with a throw from --init-omegas keep it (and seed their neighbours)
+        done: list[int] = [e for e in order if e in loaded]
+        for e in order:
+            if e in loaded:
+                continue
+            starts = []
+            if done:
+                near = min(done, key=lambda d: float((targets[d] - targets[e]).norm()))
+                starts.append(oracle.best_z[near].copy())
+            for t_r in a.release_times:
+                z = np.zeros(oracle.D) if not starts else starts[0].copy()
+                z[-1] = (t_r - float(omega0[-1])) / float(scale[-1])
+                starts.append(z)
+            best = None
+            for z0 in starts:
+                t1 = time.time()
+                z, err, cmin, nit = slsqp_seed(
+                    surrogate, targets[e], z0, oracle.scale, oracle.omega0, a
                 )
-            obj_e = objective[e * P : (e + 1) * P]
-            cmas[e].tell([(zs[e, p], float(obj_e[p])) for p in range(P)])
-            if obj_e.min() < cma_best[e] - 1e-4:
-                cma_best[e], stale[e] = float(obj_e.min()), 0
-            else:
-                stale[e] += 1
-            if cmas[e].should_stop() or stale[e] >= a.patience:
-                restarts[e] += 1
-                sigma = a.sigma * 0.5 ** min(restarts[e], 4)
-                cmas[e] = new_cma(e, best_z[e], sigma, restarts[e])
-                stale[e], cma_best[e] = 0, math.inf
-        if gen % a.print_every == 0 or gen == a.generations - 1:
-            errs = np.array([s["error"] for s in best_stats])
-            falls = sum(s["fell"] for s in best_stats)
-            print(
-                f"gen {gen:4d} {time.time() - t0:7.0f}s  error mean {errs.mean():.3f} "
-                f"max {errs.max():.3f}  falls {falls}/{E}  restarts {sum(restarts)}",
-                flush=True,
-            )
+                t_r = float(omega0[-1] + scale[-1] * z[-1])
+                print(
+                    f"slsqp target {targets[e].tolist()} t_r {t_r:.2f}: error {err:.4f} "
+                    f"min constraint {cmin:.5f} ({nit} it, {time.time() - t1:.0f}s)",
+                    flush=True,
+                )
+                oracle.evaluations["surrogate"][e] += nit * oracle.D
+                if cmin > -1e-3 and (best is None or err < best[0]):
+                    best = (err, z)
+                if best is not None and best[0] < a.good:
+                    break
+            if best is not None:
+                oracle.best_z[e] = best[1]
+                done.append(e)
+    if a.surrogate_generations > 0:
+        margin = a.margin
+        a.margin = a.surrogate_margin
 
+        def fast(omegas, ctx):
+            return surrogate(omegas)
+
+        oracle.run("surrogate", a.surrogate_generations, a.sigma, fast)
+        a.margin = margin
+    if a.generations > 0:
+
+        def simulate(omegas, ctx):
+            return task.simulate(ctx, omegas), torch.zeros(len(omegas), dtype=torch.float64)
+
+        oracle.run("simulator", a.generations, a.sim_sigma, simulate)
     wall = time.time() - t0
-    # re-simulate the best throws (a clean check of the reported numbers)
-    best_omegas = to_omega(best_z)
+
+    # re-simulate the best throws: the reported numbers are the true simulator's
+    best_omegas = oracle.to_omega(oracle.best_z)
     out = task.simulate(targets, best_omegas)
     err = task.error(out, targets)
     rew = task.reward(out, targets)
     fell = task.flags(out, targets)["fell"].bool()
     rows = []
     print("target_x target_y  error(m)  fell  reward  evaluations")
-    for e in range(E):
+    for e in range(len(idx)):
         row = dict(
             target_x=float(targets[e, 0]),
             target_y=float(targets[e, 1]),
             error=float(err[e]),
             fell=int(fell[e]),
             reward=float(rew[e]),
-            evaluations=evaluations[e],
+            evaluations=oracle.evaluations["simulator"][e],
         )
         rows.append(row)
         print(
@@ -199,8 +425,9 @@ def main(argv=None) -> None:
             f"  {row['reward']:7.3f}  {row['evaluations']}"
         )
     print(
-        f"mean error {err.mean():.4f} m, max {err.max():.4f} m, falls {int(fell.sum())}/{E}, "
-        f"{sum(evaluations)} simulator calls, {wall:.0f} s"
+        f"mean error {err.mean():.4f} m, max {err.max():.4f} m, falls {int(fell.sum())}/{len(idx)},"
+        f" {sum(oracle.evaluations['simulator'])} simulator and "
+        f"{sum(oracle.evaluations['surrogate'])} surrogate evaluations, {wall:.0f} s"
     )
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     with open(a.out, "w", newline="") as f:
@@ -208,7 +435,10 @@ def main(argv=None) -> None:
         w.writeheader()
         w.writerows(rows)
     if a.save_omegas:
-        torch.save({"targets": idx, "omegas": best_omegas}, a.save_omegas)
+        torch.save(
+            {"targets": idx, "omegas": best_omegas, "evaluations": oracle.evaluations},
+            a.save_omegas,
+        )
 
 
 if __name__ == "__main__":

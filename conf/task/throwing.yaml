@@ -21,11 +21,11 @@ drag: 0.01                       # 1/m, quadratic air drag
 flight_time: 3.0                 # s
 ball_dt: 0.05                    # s between recorded ball states
 fall_penalty: 100.0              # c1
-energy_cost: 0.002               # c2 (H = diag(1 / torque_limit^2))
-demo_windup_amplitude: [0.0, 0.0, 0.3, 1.5]
-demo_swing_amplitude: [0.0, 0.0, 0.3, 1.0]
-demo_windup: [0.2, 0.9]          # s
-demo_swing: [0.8, 1.5]           # s
-demo_release: 1.05               # s
-initial_weight_std: 0.1          # relative to the mean |DMP weight| of the demonstration
+energy_cost: 0.004               # c2 (H = diag(1 / torque_limit^2))
+demo_windup_amplitude: [0.0, 0.0, 0.0, 1.0]
+demo_swing_amplitude: [0.0, 0.0, 0.0, 1.0]
+demo_windup: [0.2, 1.0]          # s
+demo_swing: [0.7, 1.5]           # s
+demo_release: 0.8                # s
+initial_weight_std: 0.1          # rad: max change a weight's std makes to its joint's desired angle
 initial_release_std: 0.05        # s

@@ -1,0 +1,147 @@
+import math
+
+import pytest
+import torch
+
+from gpreps.data import Episode
+from gpreps.tasks.throwing import ThrowingTask, landing_x
+from gpreps.testing import check_task
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def task():
+    return ThrowingTask()
+
+
+@pytest.fixture(scope="module")
+def initial_throws(task):
+    """The initial policy's mean and one sample, simulated once for the module."""
+    g = torch.Generator().manual_seed(0)
+    ctx = torch.tensor([[10.0, 2.0], [7.0, 1.0]], dtype=torch.float64)
+    mean = task.initial_omega()
+    sample = task.initial_policy().sample(ctx[1:], g)[0]
+    omegas = torch.stack([mean, sample])
+    return ctx, omegas, task.simulate(ctx, omegas)
+
+
+def static_outcome(task, q_pose, steps=None):
+    """An outcome in which the chain is held still at ``q_pose (4,)`` (qd = 0, so qdd = 0)."""
+    T = task.steps if steps is None else steps
+    q = q_pose.to(torch.float64).expand(T + 1, 4).clone()
+    zeros = torch.zeros(T + 1, 4, dtype=torch.float64)
+    u = task.chain.gravity_torques(q[:-1])
+    ball = torch.zeros(task.ball_steps + 1, 4, dtype=torch.float64)
+    ball[:, 1] = -torch.arange(task.ball_steps + 1, dtype=torch.float64)  # on the ground
+    return {"q": q, "qd": zeros, "u": u, "ball": ball, "release": torch.tensor(1.0)}
+
+
+def test_task_contract(task):
+    check_task(task, batch=2)
+
+
+def test_balance_penalty_zero_when_standing_upright(task):
+    out = static_outcome(task, torch.zeros(4))
+    torch.testing.assert_close(task.centre_of_pressure(out), torch.zeros(task.steps).double())
+    assert float(task.balance_violation(out).sum()) == 0.0
+    assert float(task.flags(out, torch.zeros(2).double())["fell"]) == 0.0
+
+
+def test_balance_penalty_of_a_static_lean_beyond_the_toe(task):
+    # q1 < 0 leans the straight chain forward (+x); held still, the CoP is under the CoM
+    pose = torch.tensor([-0.3, 0.0, 0.0, 0.0], dtype=torch.float64)
+    out = static_outcome(task, pose)
+    m = torch.tensor([17.5, 17.5, 26.5, 8.5], dtype=torch.float64)
+    heights = torch.tensor([0.25, 0.75, 1.5, 2.5], dtype=torch.float64)  # CoM along the chain
+    x_com = math.sin(0.3) * float((m * heights).sum() / m.sum())
+    assert x_com > task.toe
+    cop = task.centre_of_pressure(out)
+    torch.testing.assert_close(cop, torch.full_like(cop, x_com))
+    expected = task.steps * (x_com - task.toe) ** 2
+    torch.testing.assert_close(task.balance_violation(out).sum(), torch.tensor(expected).double())
+    assert float(task.flags(out, torch.zeros(2).double())["fell"]) == 1.0
+    # leaning back behind the heel
+    out = static_outcome(task, -pose)
+    torch.testing.assert_close(task.centre_of_pressure(out), -cop)
+    expected = task.steps * (x_com - task.heel) ** 2
+    torch.testing.assert_close(task.balance_violation(out).sum(), torch.tensor(expected).double())
+
+
+def test_ball_flight_without_drag_is_the_parabola():
+    task = ThrowingTask(drag=0.0)
+    b0 = torch.tensor([[0.3, 2.5, 6.0, 4.0], [-0.1, 1.0, 10.0, -1.0]], dtype=torch.float64)
+    path = task.ball_flight(b0)
+    t = torch.arange(task.ball_steps + 1, dtype=torch.float64) * task.ball_dt
+    x = b0[:, None, 0] + b0[:, None, 2] * t
+    y = b0[:, None, 1] + b0[:, None, 3] * t - 0.5 * task.gravity * t**2
+    torch.testing.assert_close(path[..., 0], x)
+    torch.testing.assert_close(path[..., 1], y)
+    torch.testing.assert_close(path[..., 3], b0[:, None, 3] - task.gravity * t)
+
+
+def test_reward_by_hand(task):
+    g = torch.Generator().manual_seed(3)
+    pose = torch.tensor([-0.3, 0.0, 0.0, 0.0], dtype=torch.float64)  # leans beyond the toe
+    out = static_outcome(task, pose)
+    out["u"] = 100.0 * torch.randn(task.steps, 4, generator=g, dtype=torch.float64)
+    # a ball flying along x at height 1, then dropping below the ground
+    Tb = task.ball_steps + 1
+    ball = torch.zeros(Tb, 4, dtype=torch.float64)
+    ball[:, 0] = torch.arange(Tb, dtype=torch.float64) * 0.5
+    ball[:, 1] = 1.0
+    ball[10:, 1] = -1.0  # segment 9 (x 4.5 -> 5, y 1 -> -1) crosses the ground
+    out["ball"] = ball
+    target = torch.tensor([3.2, 2.0], dtype=torch.float64)
+    distance = 1.0  # to the point (3.2, 1) of the flight at height 1
+    x_com = math.sin(0.3) * (17.5 * 0.25 + 17.5 * 0.75 + 26.5 * 1.5 + 8.5 * 2.5) / 70.0
+    fc = task.steps * (x_com - task.toe) ** 2
+    lim = torch.tensor([400.0, 400.0, 300.0, 150.0], dtype=torch.float64)
+    energy = float(((out["u"] / lim) ** 2).sum())
+    expected = -distance - task.fall_penalty * fc - task.energy_cost * energy
+    assert math.isclose(float(task.error(out, target)), distance, abs_tol=1e-12)
+    assert math.isclose(float(task.reward(out, target)), expected, rel_tol=1e-10)
+    # a target beyond the landing: the closest point is on the segment that crosses the ground
+    # (4.5, 1) -> (5, -1); the path below the ground (2 m under the target) does not count
+    far = torch.tensor([8.0, 1.0], dtype=torch.float64)
+    a, ab = torch.tensor([4.5, 1.0]).double(), torch.tensor([0.5, -2.0]).double()
+    closest = a + float((far - a) @ ab / (ab @ ab)) * ab
+    assert math.isclose(float(task.error(out, far)), float((far - closest).norm()), rel_tol=1e-12)
+
+
+def test_reward_constants_fall_costs_more_than_a_5_m_miss(task):
+    # a short fall: the CoP 10 cm beyond the toe for 0.2 s, or the foot lifting for one step
+    assert task.fall_penalty * 0.1**2 * round(0.2 / task.control_dt) > 5.0
+    assert task.fall_penalty * task.liftoff_cop**2 > 5.0
+
+
+def test_initial_policy_throws_about_5_m_and_falls(task, initial_throws):
+    ctx, omegas, out = initial_throws
+    x = landing_x(out["ball"][:1])
+    assert 3.5 < float(x) < 6.5
+    fell = task.flags(out, ctx)["fell"]
+    assert float(fell[0]) == 1.0
+    assert float(task.reward(out, ctx)[0]) < -5.0  # early rewards are bad
+
+
+def test_node_data_shapes(task, initial_throws):
+    ctx, omegas, out = initial_throws
+    eps = []
+    for i in range(2):
+        one = {k: v[i] for k, v in out.items()}
+        r = float(task.reward(one, ctx[i]))
+        eps.append(Episode(i, ctx[i], omegas[i], r, one, duration=task.episode_duration))
+    T, N = task.steps, 2
+    X, Y = task.node_data("dynamics", eps)
+    assert X.shape == (N * T, 12) and Y.shape == (N * T, 8)
+    torch.testing.assert_close(X[:T, :4], out["q"][0, :-1])
+    torch.testing.assert_close(Y[:T, :4], out["q"][0, 1:])
+    X, Y = task.node_data("release", eps)
+    assert X.shape == (N, 8) and Y.shape == (N, 4)
+    k = int(out["release"][0])
+    torch.testing.assert_close(X[0], torch.cat([out["q"][0, k], out["qd"][0, k]]))
+    torch.testing.assert_close(Y, out["ball"][:, 0])
+    X, Y = task.node_data("flight", eps)
+    assert X.ndim == 2 and X.shape[1] == 4 and X.shape == Y.shape and X.shape[0] >= N
+    with pytest.raises(KeyError):
+        task.node_data("nope", eps)
