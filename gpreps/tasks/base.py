@@ -195,7 +195,10 @@ def before_landing(height: torch.Tensor, ground: float = 0.0) -> torch.Tensor:
 
     Returns:
         ``(B..., T)`` bool: segment t (from sample t to t+1) starts above ``ground``; the segment
-        that crosses the ground is included, so the landing point can be reached.
+        that crosses the ground is included, so the landing point can be reached, and the first
+        segment always counts (a ball released, or predicted, just below the ground still has
+        a path).
     """
     above = height[..., :-1] >= ground
+    above[..., 0] = True
     return torch.cumprod(above.to(torch.uint8), dim=-1).bool()

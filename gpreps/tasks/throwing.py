@@ -296,7 +296,6 @@ class ThrowingTask(Task):
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
         ball = outcome["ball"]
         valid = before_landing(ball[..., 1])
-        valid[..., 0] = True  # a ball released below the ground still has its first segment
         return min_distance_to_path(ball[..., :2], contexts.to(ball.dtype), valid)
 
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
@@ -364,3 +363,11 @@ class ThrowingTask(Task):
             "ball": torch.stack(path, -2),
             "release": release.to(omegas.dtype),
         }
+
+    def figure(self, policy, targets: Sequence[Sequence[float]] = ((6.0, 1.1), (14.5, 1.2))):
+        """The policy mean's throw for two targets (the paper's Fig. 2 pair)."""
+        from gpreps.plots import throwing_motion_figure
+
+        contexts = torch.tensor(targets, dtype=torch.float64)
+        outcome = self.simulate(contexts, policy.mean(contexts).to(torch.float64))
+        return throwing_motion_figure(self, outcome, contexts)

@@ -19,6 +19,8 @@ def test_min_distance_matches_dense_sampling():
 def test_before_landing_includes_crossing_segment():
     h = torch.tensor([0.0, 1.0, 0.5, -0.2, -1.0, 0.3])
     assert before_landing(h).tolist() == [True, True, True, False, False]
+    below = torch.tensor([-0.01, 0.5, -0.2])  # released just below the ground
+    assert before_landing(below).tolist() == [True, True]
 
 
 def test_noise_free_aimed_shot_hits_target_closed_form():
