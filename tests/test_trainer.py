@@ -153,3 +153,28 @@ def test_foreign_policy_file_is_refused(tmp_path):
     path.write_bytes(b"\x00garbage")
     with pytest.raises(StoreError, match="cannot be loaded safely"):
         load_policy(path)
+
+
+@pytest.mark.parametrize("algorithm", ["gpreps", "gp_direct"])
+def test_model_based_learners_learn_cannon(tmp_path, algorithm):
+    trainer = make(
+        tmp_path,
+        f"algorithm={algorithm}",
+        "trainer.max_episodes=14",
+        "algorithm.source.samples=200",
+        *(
+            [
+                "algorithm.source.trajectories=5",
+                "model.nodes.release.gp.iterations=40",
+                "model.nodes.flight.gp.iterations=40",
+            ]
+            if algorithm == "gpreps"
+            else ["algorithm.source.gp.iterations=40"]
+        ),
+    )
+    last = trainer.run()
+    first = trainer.metrics[0]
+    assert last["episode"] == 14
+    assert last["eval_reward"] > first["eval_reward"] + 1.0, (first, last)
+    if algorithm == "gpreps":
+        assert last["dropped_trajectories"] == 0
