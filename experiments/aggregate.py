@@ -66,9 +66,21 @@ def main(argv: list[str] | None = None) -> None:
     a.out.mkdir(parents=True, exist_ok=True)
     with open(a.out / f"{a.name}.csv", "w", newline="") as f:
         w = csv.writer(f)
-        w.writerow(["algorithm", "episode", "reward_mean", "reward_std", "error_mean", "error_std", "seeds"])
+        w.writerow(
+            [
+                "algorithm",
+                "episode",
+                "reward_mean",
+                "reward_std",
+                "error_mean",
+                "error_std",
+                "seeds",
+            ]
+        )
         for algo, seeds in sorted(runs.items()):
-            for (ep, rm, rs, n), (_, em, es, _) in zip(curve(seeds, "eval_reward"), curve(seeds, "eval_error")):
+            for (ep, rm, rs, n), (_, em, es, _) in zip(
+                curve(seeds, "eval_reward"), curve(seeds, "eval_error")
+            ):
                 w.writerow([algo, int(ep), f"{rm:.5g}", f"{rs:.5g}", f"{em:.5g}", f"{es:.5g}", n])
 
     import matplotlib
@@ -84,7 +96,9 @@ def main(argv: list[str] | None = None) -> None:
             m = [x[1] for x in pts]
             s = [x[2] for x in pts]
             ax.plot(ep, m, label=f"{algo} ({len(seeds)} seeds)")
-            ax.fill_between(ep, [a_ - b for a_, b in zip(m, s)], [a_ + b for a_, b in zip(m, s)], alpha=0.2)
+            ax.fill_between(
+                ep, [a_ - b for a_, b in zip(m, s)], [a_ + b for a_, b in zip(m, s)], alpha=0.2
+            )
             ax.set_xscale("log")
             ax.set_xlabel("real episodes")
             ax.set_ylabel(key.replace("_", " "))
@@ -94,9 +108,11 @@ def main(argv: list[str] | None = None) -> None:
     fig.tight_layout()
     fig.savefig(a.out / f"{a.name}.png", dpi=110)
 
-    head = "| algorithm | seeds | final episode | final eval reward | final eval error (m) | " + " | ".join(
-        f"episodes to error <= {t}" for t in a.thresholds
-    ) + " |"
+    head = (
+        "| algorithm | seeds | final episode | final eval reward | final eval error (m) | "
+        + " | ".join(f"episodes to error <= {t}" for t in a.thresholds)
+        + " |"
+    )
     print(head)
     print("|" + " --- |" * (5 + len(a.thresholds)))
     for algo, seeds in sorted(runs.items()):

@@ -55,10 +55,14 @@ def metrics(run_dir: Path) -> list[dict]:
 
 def check(reference: Path, killed: Path, expected: int) -> list[str]:
     problems = []
-    entries = [json.loads(x) for x in (killed / "episodes" / "manifest.jsonl").read_text().splitlines()]
+    entries = [
+        json.loads(x) for x in (killed / "episodes" / "manifest.jsonl").read_text().splitlines()
+    ]
     indices = [e["index"] for e in entries]
     if indices != list(range(expected)):
-        problems.append(f"manifest indices {indices[:5]}... (len {len(indices)}) != 0..{expected - 1}")
+        problems.append(
+            f"manifest indices {indices[:5]}... (len {len(indices)}) != 0..{expected - 1}"
+        )
     for e in entries:
         if sha256_file(killed / "episodes" / e["file"]) != e["sha256"]:
             problems.append(f"checksum mismatch in {e['file']}")

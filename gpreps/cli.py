@@ -68,7 +68,11 @@ def summary_line(row: dict, run_dir: str | Path) -> str:
         f"max error {row.get('eval_error_max', float('nan')):.4g}",
     ]
     parts += [f"{k[5:-5]} rate {v:.2f}" for k, v in row.items() if k.endswith("_rate")]
-    return "gpreps: " + ", ".join(parts) + f"\n  run dir: {run_dir}\n  TensorBoard: tensorboard --logdir {Path(run_dir) / 'tb'}"
+    return (
+        "gpreps: "
+        + ", ".join(parts)
+        + f"\n  run dir: {run_dir}\n  TensorBoard: tensorboard --logdir {Path(run_dir) / 'tb'}"
+    )
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")

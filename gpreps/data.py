@@ -41,7 +41,8 @@ class Episode:
         context: ``(C,)`` the context s the episode ran in.
         omega: ``(W,)`` the lower-level parameters chosen by the upper-level policy.
         reward: r(tau, s) as measured.
-        outcome: the trajectory tau, a dict of tensors (task-specific fields, e.g. ``ball: (T+1, 2)``).
+        outcome: the trajectory tau, a dict of tensors (task-specific fields, e.g.
+            ``ball: (T+1, 4)``).
         error: the task's accuracy metric (e.g. distance to target in m).
         flags: task flags (e.g. ``{"fell": 0.0}``).
         failed: the execution diverged (NaN / exploding states); stored but never used to learn.

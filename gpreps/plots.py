@@ -33,14 +33,18 @@ def throwing_motion_figure(task, outcome: dict, contexts: torch.Tensor, every: i
             ax.plot(p[:, 0], p[:, 1], "-o", color=(0.1, 0.2, 0.6, shade), ms=2, lw=1.5)
         ball = outcome["ball"][k]
         n = int(before_landing(ball[:, 1]).sum()) + 1
-        ax.plot(ball[:n, 0].numpy(), ball[:n, 1].numpy(), ".-", color="tab:orange", ms=3,
-                label="ball")
+        ax.plot(
+            ball[:n, 0].numpy(), ball[:n, 1].numpy(), ".-", color="tab:orange", ms=3, label="ball"
+        )
         ax.plot(*contexts[k].tolist(), "rx", ms=10, mew=2, label="target")
         ax.axhline(0.0, color="k", lw=0.8)
         ax.plot([-task.heel, task.toe], [0, 0], color="tab:green", lw=4, label="foot")
         err = float(task.error({key: v[k] for key, v in outcome.items()}, contexts[k]))
-        fell = bool(task.flags({key: v[k : k + 1] for key, v in outcome.items()},
-                               contexts[k : k + 1])["fell"][0])
+        fell = bool(
+            task.flags({key: v[k : k + 1] for key, v in outcome.items()}, contexts[k : k + 1])[
+                "fell"
+            ][0]
+        )
         ax.set_title(
             f"target {contexts[k, 0]:.1f}, {contexts[k, 1]:.1f} m: error {err:.2f} m"
             + (", FELL" if fell else "")

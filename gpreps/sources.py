@@ -106,9 +106,7 @@ class ExtraContext(RealEpisodes):
         extra = task.sample_contexts(n * k, generator).reshape(n, k, -1)
         own = torch.stack([e.context for e in recent])[:, None]
         contexts = torch.cat([own, extra], 1)  # (n, k+1, C)
-        expanded = {
-            key: v[:, None].expand(n, k + 1, *v.shape[1:]) for key, v in outcome.items()
-        }
+        expanded = {key: v[:, None].expand(n, k + 1, *v.shape[1:]) for key, v in outcome.items()}
         returns = task.reward(expanded, contexts)  # (n, k+1)
         omegas = torch.stack([e.omega for e in recent])[:, None].expand(n, k + 1, -1)
         return SampleSet(

@@ -109,9 +109,9 @@ def test_policy_that_does_not_match_the_task_is_refused(tmp_path):
 
 
 def test_diverging_episodes_are_stored_flagged_and_not_learned_from(tmp_path):
+    from gpreps.reps import ContextualREPS
     from gpreps.sources import RealEpisodes
     from gpreps.tasks.cannon import CannonTask
-    from gpreps.reps import ContextualREPS
     from gpreps.trainer import Trainer
 
     class Diverging(CannonTask):

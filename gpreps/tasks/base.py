@@ -93,7 +93,9 @@ class Task(ABC):
             else torch.tensor([(float(lo) + float(hi)) / 2], dtype=torch.float64)
             for lo, hi, g in zip(self.context_low, self.context_high, self.eval_grid)
         ]
-        return torch.tensor(list(itertools.product(*[a.tolist() for a in axes])), dtype=torch.float64)
+        return torch.tensor(
+            list(itertools.product(*[a.tolist() for a in axes])), dtype=torch.float64
+        )
 
     def check_contexts(self, contexts: torch.Tensor, name: str = "contexts") -> None:
         if contexts.ndim < 1 or contexts.shape[-1] != self.context_dim:
@@ -123,7 +125,7 @@ class Task(ABC):
     def execute(
         self, context: torch.Tensor, omega: torch.Tensor, generator: torch.Generator | None = None
     ) -> tuple[Outcome, float]:
-        """Run ONE real episode: ``context (C,)``, ``omega (W,)`` -> (outcome, seconds of experience).
+        """Run ONE real episode: ``context (C,)``, ``omega (W,)`` -> (outcome, seconds).
 
         A physical robot overrides this. The default runs :meth:`simulate` on a batch of one.
         """

@@ -112,7 +112,7 @@ class CannonTask(Task):
 
     # -- forward models (GPREPS) -----------------------------------------------------
     def node_data(self, name: str, episodes) -> tuple[torch.Tensor, torch.Tensor]:
-        """Training data of graph node ``name``: ``release`` omega -> b_0, ``flight`` b_t -> b_{t+1}."""
+        """Training data of node ``name``: ``release`` omega -> b_0, ``flight`` b_t -> b_{t+1}."""
         ball = torch.stack([e.outcome["ball"] for e in episodes])  # (N, T+1, 4)
         if name == "release":
             return torch.stack([e.omega for e in episodes]), ball[:, 0]

@@ -25,7 +25,9 @@ def check_policy(policy, context_dim: int, omega_dim: int, batch: tuple = (3, 4)
     for name in ("mean", "sample"):
         out = getattr(policy, name)(c) if name == "mean" else policy.sample(c, _gen(1))
         if tuple(out.shape) != (*batch, omega_dim):
-            raise AssertionError(f"policy.{name} returned {tuple(out.shape)}, expected {(*batch, omega_dim)}")
+            raise AssertionError(
+                f"policy.{name} returned {tuple(out.shape)}, expected {(*batch, omega_dim)}"
+            )
     _allclose(policy.sample(c, _gen(1)), policy.sample(c, _gen(1)), "seeded policy.sample repeats")
     clone = type(policy).from_state_dict(policy.state_dict())
     _allclose(clone.mean(c), policy.mean(c), "policy survives state_dict round-trip")
@@ -79,7 +81,9 @@ def check_task(task, batch: int = 4, seed: int = 0) -> None:
     one, duration = task.execute(ctx[0], omegas[0], _gen(seed + 2))
     for k, v in one.items():
         if tuple(v.shape) != tuple(out1[k].shape[1:]):
-            raise AssertionError(f"execute's {k} has shape {tuple(v.shape)}, expected {tuple(out1[k].shape[1:])}")
+            raise AssertionError(
+                f"execute's {k} has shape {tuple(v.shape)}, expected {tuple(out1[k].shape[1:])}"
+            )
     ep = Episode(0, ctx[0], omegas[0], float(task.reward(one, ctx[0])), one, duration=duration)
     back = Episode.from_dict(ep.to_dict())
     for k in one:
