@@ -44,7 +44,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from gpreps.errors import ConfigError, ShapeError, check_positive, check_shape
+from gpreps.errors import ConfigError, ShapeError, check_positive, check_samples, check_shape
 from gpreps.policies.upper import LinearGaussianPolicy
 
 __all__ = ["CrKR", "CrKRPolicy", "costs_from_returns"]
@@ -130,12 +130,7 @@ class CrKRPolicy:
     # ------------------------------------------------------------------ data
     def set_data(self, contexts: Tensor, omegas: Tensor, costs: Tensor) -> None:
         """Replace the training samples.  contexts: (N, C), omegas: (N, W), costs: (N,) > 0."""
-        if contexts.ndim != 2:
-            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (N, C)")
-        N = contexts.shape[0]
-        check_shape("contexts", contexts, (N, self.context_dim))
-        check_shape("omegas", omegas, (N, self.omega_dim))
-        check_shape("costs", costs, (N,))
+        N = check_samples(contexts, omegas, costs, self.context_dim, self.omega_dim, "costs")
         ref = self.initial.a
         s, om, c = (t.detach().to(ref).clone() for t in (contexts, omegas, costs))
         for name, t in (("contexts", s), ("omegas", om), ("costs", c)):
@@ -305,12 +300,7 @@ class CrKR:
         """
         if not isinstance(policy, CrKRPolicy):
             raise ConfigError(f"policy must be a CrKRPolicy (from init_policy), got {policy!r}")
-        if contexts.ndim != 2:
-            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (N, C)")
-        N = contexts.shape[0]
-        check_shape("contexts", contexts, (N, policy.context_dim))
-        check_shape("omegas", omegas, (N, policy.omega_dim))
-        check_shape("returns", returns, (N,))
+        check_samples(contexts, omegas, returns, policy.context_dim, policy.omega_dim, "returns")
         _check_finite("returns", returns)
         if self.accumulate and self._contexts is not None:
             contexts = torch.cat([self._contexts, contexts.to(self._contexts)])

@@ -37,3 +37,19 @@ def check_positive(name: str, value, *, allow_zero: bool = False) -> None:
     if not ok:
         rng = ">= 0" if allow_zero else "> 0"
         raise ConfigError(f"{name}={value!r} is out of range: it must be {rng}")
+
+
+def check_samples(
+    contexts, omegas, values, context_dim: int, omega_dim: int, values_name: str = "returns"
+) -> int:
+    """Check an update's samples: ``contexts (N, C)``, ``omegas (N, W)``, ``values (N,)``.
+
+    Returns N; raises ShapeError naming the first argument of the wrong shape.
+    """
+    if contexts.ndim != 2:
+        raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (N, C)")
+    N = contexts.shape[0]
+    check_shape("contexts", contexts, (N, context_dim))
+    check_shape("omegas", omegas, (N, omega_dim))
+    check_shape(values_name, values, (N,))
+    return N

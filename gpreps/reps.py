@@ -50,7 +50,7 @@ from scipy.optimize import brentq
 from scipy.special import logsumexp
 from torch import Tensor
 
-from gpreps.errors import ConfigError, ShapeError, check_shape
+from gpreps.errors import ConfigError, ShapeError, check_samples, check_shape
 from gpreps.policies.upper import LinearGaussianPolicy
 
 __all__ = ["ContextFeatures", "ContextualREPS", "DualResult", "solve_dual"]
@@ -374,12 +374,7 @@ class ContextualREPS:
             {"kl", "eta", "entropy" (mean over ``contexts``), "ess" (1 / sum w^2),
             "dual_success" (1.0 or 0.0)}. On dual failure the policy is left unchanged.
         """
-        if contexts.ndim != 2:
-            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (N, C)")
-        N = contexts.shape[0]
-        check_shape("contexts", contexts, (N, policy.context_dim))
-        check_shape("omegas", omegas, (N, policy.omega_dim))
-        check_shape("returns", returns, (N,))
+        check_samples(contexts, omegas, returns, policy.context_dim, policy.omega_dim, "returns")
         res = solve_dual(returns, self.features(contexts), self.epsilon)
         w = res.weights.to(torch.float64)
         ess = float(1.0 / (w**2).sum()) if bool(torch.isfinite(w).all()) else math.nan

@@ -40,7 +40,7 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor
 
-from gpreps.errors import ConfigError, ShapeError, check_positive, check_shape
+from gpreps.errors import ConfigError, ShapeError, check_positive, check_samples, check_shape
 
 __all__ = ["LinearGaussianPolicy"]
 
@@ -191,12 +191,7 @@ class LinearGaussianPolicy:
             ridge: relative ridge on A (see module docstring), >= 0.
             min_variance: eigenvalue floor for Sigma; ``None`` uses ``self.min_variance``.
         """
-        if contexts.ndim != 2:
-            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (N, C)")
-        N = contexts.shape[0]
-        check_shape("contexts", contexts, (N, self.context_dim))
-        check_shape("omegas", omegas, (N, self.omega_dim))
-        check_shape("weights", weights, (N,))
+        N = check_samples(contexts, omegas, weights, self.context_dim, self.omega_dim, "weights")
         check_positive("ridge", ridge, allow_zero=True)
         floor = self.min_variance if min_variance is None else float(min_variance)
         check_positive("min_variance", floor, allow_zero=True)
