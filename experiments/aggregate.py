@@ -1,6 +1,8 @@
 """Aggregate a Hydra multirun into learning curves: mean +- std over seeds per algorithm.
 
     python experiments/aggregate.py multirun/cannon_model_free --name cannon_model_free
+    python experiments/aggregate.py multirun/cannon_model_free multirun/cannon_gpreps \
+        --name cannon_all
 
 Reads every ``<sweep>/*/metrics.csv`` (the job's algorithm and seed from its
 ``.hydra/overrides.yaml``), writes ``experiments/results/<name>.csv`` (algorithm, episode, mean
@@ -19,9 +21,9 @@ from pathlib import Path
 import yaml
 
 
-def load_runs(sweep: Path) -> dict[str, list[list[dict]]]:
+def load_runs(sweeps: list[Path]) -> dict[str, list[list[dict]]]:
     runs: dict[str, list[list[dict]]] = defaultdict(list)
-    for metrics in sorted(sweep.glob("*/metrics.csv")):
+    for metrics in sorted(m for sweep in sweeps for m in sweep.glob("*/metrics.csv")):
         overrides = yaml.safe_load((metrics.parent / ".hydra" / "overrides.yaml").read_text())
         kv = dict(o.split("=", 1) for o in overrides)
         algorithm = kv.get("algorithm", "reps")
@@ -55,14 +57,14 @@ def episodes_to_reach(points, threshold: float) -> float:
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("sweep", type=Path)
+    p.add_argument("sweep", type=Path, nargs="+", help="one or more multirun directories")
     p.add_argument("--name", required=True)
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     p.add_argument("--thresholds", type=float, nargs="*", default=[1.0, 0.5, 0.3])
     a = p.parse_args(argv)
     runs = load_runs(a.sweep)
     if not runs:
-        raise SystemExit(f"no */metrics.csv under {a.sweep}")
+        raise SystemExit(f"no */metrics.csv under {[str(x) for x in a.sweep]}")
     a.out.mkdir(parents=True, exist_ok=True)
     with open(a.out / f"{a.name}.csv", "w", newline="") as f:
         w = csv.writer(f)
