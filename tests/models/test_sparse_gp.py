@@ -8,6 +8,9 @@ Tolerances (stated once, used below):
 * float64 cache vs the dense N x N closed forms (numpy): ``rtol 1e-6`` likewise (observed
   ~1e-10).
 * float32 cache vs the float64 GPyTorch predictive: ``5e-3`` (observed ~5e-4).
+* direct O(N m^2) training evidence vs GPyTorch's exact marginal log-likelihood of the same
+  model (N=100, Cholesky): ``rtol 1e-8`` on the value and on the gradient of every parameter
+  (max-norm relative to GPyTorch's gradient); observed ~1e-13 and <1e-11.
 """
 
 from __future__ import annotations
@@ -15,22 +18,26 @@ from __future__ import annotations
 import math
 import warnings
 
+import gpytorch
 import numpy as np
 import pytest
 import torch
 
 from gpreps.errors import ConfigError, ModelFitError, ShapeError
+from gpreps.models import sparse_gp
 from gpreps.models.sparse_gp import (
     JitterWarning,
     NonFiniteDataError,
     PredictiveCache,
     PredictWorkspace,
     SparseGP,
+    SparseGPMarginalLogLikelihood,
     cached_predict,
 )
 
 RTOL64 = 1e-6
 TOL32 = 5e-3
+RTOL_EVIDENCE = 1e-8
 
 
 def _data(n: int = 60, d: int = 2, D: int = 3, seed: int = 0):
@@ -89,6 +96,98 @@ def test_gpytorch_float32_copy_runs(fitted):
     assert torch.isfinite(mean).all() and torch.isfinite(var).all()
     # the float64 model is untouched by the float32 copy
     assert gp.gpytorch_model().covar_module.inducing_points.dtype == torch.float64
+
+
+# ---------------------------------------------------------------------------- training objective
+def _perturbed_model(approx: str, shared: bool, ard: bool, seed: int = 0):
+    """A model as ``fit`` builds it (N=100, d=3, D=3, m=15), its parameters moved off the init."""
+    g = torch.Generator().manual_seed(seed)
+    X, Y, _ = _data(n=100, d=3, D=3, seed=seed)
+    gp = SparseGP(num_inducing=15, approximation=approx, shared_kernel=shared, ard=ard)
+    Xs = (X - X.mean(0)) / X.std(0)
+    Ys = (Y - Y.mean(0)) / Y.std(0)
+    model = gp._build_model(Xs, Ys, sparse_gp._init_inducing(Xs, 15, seed), 1e-6)
+    with torch.no_grad():
+        for p in model.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g, dtype=p.dtype))
+    return model.train()
+
+
+@pytest.mark.parametrize("chunk_size", [None, 7])
+@pytest.mark.parametrize("ard", [True, False])
+@pytest.mark.parametrize("shared", [False, True])
+@pytest.mark.parametrize("approx", ["fitc", "vfe"])
+def test_direct_evidence_and_gradient_match_gpytorch(approx, shared, ard, chunk_size):
+    model = _perturbed_model(approx, shared, ard)
+    params = [p for p in model.parameters() if p.requires_grad]
+    train_x, train_y = model.train_inputs[0], model.train_targets
+    with gpytorch.settings.max_cholesky_size(10**6):
+        mll = gpytorch.mlls.ExactMarginalLogLikelihood(model.likelihood, model)
+        ref = mll(model(train_x), train_y)  # (D,): FITC evidence / VFE bound incl. trace term
+    ref_grads = torch.autograd.grad(ref.sum(), params)
+    direct = SparseGPMarginalLogLikelihood(model.likelihood, model, chunk_size=chunk_size)
+    for args in ((), (train_x[0], train_y)):  # the model's (D, N, d) inputs, or (N, d)
+        val = direct(*args)
+        assert val.shape == ref.shape == (3,)
+        _close(val.detach(), ref.detach(), ref.detach().abs(), RTOL_EVIDENCE)
+        grads = torch.autograd.grad(val.sum(), params)
+        for p, gr, gr_ref in zip(params, grads, ref_grads, strict=True):
+            err = float((gr - gr_ref).abs().max() / gr_ref.abs().max())
+            assert err <= RTOL_EVIDENCE, (tuple(p.shape), err)
+
+
+def test_fit_trains_without_gpytorch_forward(monkeypatch):
+    # the training loop uses only the direct evidence (GPyTorch's is the slow N > 800 path)
+    def boom(*args, **kwargs):
+        raise AssertionError("GPyTorch model evaluated during fit")
+
+    monkeypatch.setattr(sparse_gp._SparseGPModel, "__call__", boom)
+    for approx in ("fitc", "vfe"):
+        X, Y, _ = _data(n=30)
+        gp = SparseGP(num_inducing=6, approximation=approx, iterations=3).fit(X, Y)
+        assert math.isfinite(gp.final_loss)
+
+
+def test_fit_sets_and_restores_num_threads(monkeypatch):
+    seen = []
+    real = sparse_gp.SparseGP._fit
+
+    def spy(self, X, Y):
+        seen.append(torch.get_num_threads())
+        return real(self, X, Y)
+
+    monkeypatch.setattr(sparse_gp.SparseGP, "_fit", spy)
+    X, Y, _ = _data(n=20)
+    before = torch.get_num_threads()  # 1 in these tests (conftest)
+    for threads in (2, None, 1):
+        SparseGP(num_inducing=4, iterations=2, num_threads=threads).fit(X, Y)
+        assert torch.get_num_threads() == before
+    assert seen == [2, before, 1]
+
+
+def test_adam_matches_torch_adam_bitwise():
+    g = torch.Generator().manual_seed(0)
+    target = torch.randn(5, 3, generator=g, dtype=torch.float64)
+    init = [
+        torch.randn(5, 3, generator=g, dtype=torch.float64),
+        torch.zeros(2, dtype=torch.float64),
+    ]
+
+    def loss_fn(a, b, k):  # b is unused every third step (no gradient: Adam skips it)
+        loss = ((a - target) ** 4).sum()
+        return loss if k % 3 == 0 else loss + (b - 1.0).square().sum() * a.sum().abs()
+
+    ours = [p.clone().requires_grad_() for p in init]
+    opt = sparse_gp._Adam(ours, lr=0.05)
+    ref = [p.clone().requires_grad_() for p in init]
+    ref_opt = torch.optim.Adam(ref, lr=0.05)
+    for k in range(25):
+        opt.step(torch.autograd.grad(loss_fn(*ours, k), ours, allow_unused=True))
+        ref_opt.zero_grad(set_to_none=True)
+        loss_fn(*ref, k).backward()
+        ref_opt.step()
+    for a, b in zip(ours, ref, strict=True):
+        assert torch.equal(a, b)
 
 
 # ---------------------------------------------------------------------------- closed forms
@@ -251,6 +350,7 @@ def test_non_finite_data_raises_value_error_with_count():
         ({"optimizer": "sgd"}, "optimizer"),
         ({"ard": 1}, "ard"),
         ({"name": ""}, "name"),
+        ({"num_threads": 0}, "num_threads"),
     ],
 )
 def test_config_validation(kwargs, word):
