@@ -93,6 +93,12 @@ class Episode:
             raise StoreError(f"{source} is a malformed episode: {e!r}") from e
 
 
+def stack_outcomes(episodes: list[Episode]) -> dict[str, torch.Tensor]:
+    """Stack the episodes' outcome dicts into one batched dict ``(N, ...)``."""
+    keys = episodes[0].outcome.keys()
+    return {k: torch.stack([e.outcome[k] for e in episodes]) for k in keys}
+
+
 def sha256_file(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from gpreps.data import Episode
+from gpreps.data import Episode, stack_outcomes
 from gpreps.errors import ConfigError, check_positive
 from gpreps.tasks.base import Task
 
@@ -36,12 +36,6 @@ class SampleSet:
 
     def __len__(self) -> int:
         return int(self.returns.shape[0])
-
-
-def stack_outcomes(episodes: list[Episode]) -> dict[str, torch.Tensor]:
-    """Stack the episodes' outcome dicts into one batched dict ``(N, ...)``."""
-    keys = episodes[0].outcome.keys()
-    return {k: torch.stack([e.outcome[k] for e in episodes]) for k in keys}
 
 
 class SampleSource(ABC):

@@ -24,6 +24,7 @@ from collections.abc import Sequence
 
 import torch
 
+from gpreps.data import stack_outcomes
 from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.tasks.base import Outcome, Task, before_landing, min_distance_to_path
 
@@ -113,7 +114,7 @@ class CannonTask(Task):
     # -- forward models (GPREPS) -----------------------------------------------------
     def node_data(self, name: str, episodes) -> tuple[torch.Tensor, torch.Tensor]:
         """Training data of node ``name``: ``release`` omega -> b_0, ``flight`` b_t -> b_{t+1}."""
-        ball = torch.stack([e.outcome["ball"] for e in episodes])  # (N, T+1, 4)
+        ball = stack_outcomes(episodes)["ball"]  # (N, T+1, 4)
         if name == "release":
             return torch.stack([e.omega for e in episodes]), ball[:, 0]
         if name == "flight":

@@ -61,6 +61,7 @@ from collections.abc import Sequence
 
 import torch
 
+from gpreps.data import stack_outcomes
 from gpreps.errors import ConfigError
 from gpreps.policies.controllers import PDController
 from gpreps.policies.dmp import DMP, DMPParameters
@@ -313,7 +314,7 @@ class ThrowingTask(Task):
     def node_data(self, name: str, episodes) -> tuple[torch.Tensor, torch.Tensor]:
         """``dynamics`` (q, qd, u)_t -> (q, qd)_{t+1}; ``release`` (q, qd)(t_r) -> b_0;
         ``flight`` b_k -> b_{k+1}."""
-        out = {k: torch.stack([e.outcome[k] for e in episodes]) for k in episodes[0].outcome}
+        out = stack_outcomes(episodes)
         x = torch.cat([out["q"], out["qd"]], -1)  # (N, T+1, 8)
         if name == "dynamics":
             X = torch.cat([x[:, :-1], out["u"]], -1)
