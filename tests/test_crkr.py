@@ -11,6 +11,7 @@ import torch
 from gpreps.crkr import CrKR, CrKRPolicy, costs_from_returns
 from gpreps.errors import ConfigError, ShapeError
 from gpreps.policies.upper import LinearGaussianPolicy
+from tests.toy_problem import TARGET_A, TARGET_B, toy_returns
 
 DT = torch.float64
 
@@ -141,14 +142,6 @@ def test_learner_state_round_trip(tmp_path):
     fresh.load_state_dict(torch.load(tmp_path / "l.pt", weights_only=True))
     assert fresh.state_dict()["returns"].shape == (12,)
     assert CrKR().state_dict() == {}
-
-
-TARGET_B = torch.tensor([1.0, -1.0], dtype=DT)
-TARGET_A = torch.tensor([[2.0], [0.5]], dtype=DT)
-
-
-def toy_returns(s: torch.Tensor, om: torch.Tensor) -> torch.Tensor:
-    return -((om - TARGET_B - s @ TARGET_A.T) ** 2).sum(-1)
 
 
 def expected_return(pol: CrKRPolicy) -> float:

@@ -28,6 +28,7 @@ import gpreps.reps as reps_module
 from gpreps.errors import ConfigError, ShapeError
 from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.reps import ContextFeatures, ContextualREPS, DualResult, solve_dual
+from tests.toy_problem import TARGET_A, TARGET_B, toy_returns
 
 DT = torch.float64
 
@@ -237,14 +238,6 @@ def test_unknown_feature_kind():
 
 
 # ---------------------------------------------------------------------------- update
-TARGET_B = torch.tensor([1.0, -1.0], dtype=DT)
-TARGET_A = torch.tensor([[2.0], [0.5]], dtype=DT)
-
-
-def toy_returns(s: torch.Tensor, om: torch.Tensor) -> torch.Tensor:
-    return -((om - TARGET_B - s @ TARGET_A.T) ** 2).sum(-1)
-
-
 def expected_return(policy: LinearGaussianPolicy) -> float:
     """E_{s ~ U(-1, 1)} E_omega[R] = -E_s |mean(s) - target(s)|^2 - tr Sigma (quadrature)."""
     s = torch.linspace(-1, 1, 2001, dtype=DT)[:, None]
