@@ -17,9 +17,9 @@ $(STAMP): pyproject.toml constraints.txt
 	$(PIP) install --quiet -c constraints.txt -e ".[test]"
 	touch $(STAMP)
 
-# The main job: the default GPREPS-family run, with a progress bar and a final accuracy line.
+# The main job: GPREPS on ball throwing (40 real episodes), a progress bar and a final accuracy line.
 run: install
-	$(VENV)/bin/gpreps-train $(ARGS)
+	$(VENV)/bin/gpreps-train task=throwing $(ARGS)
 
 test: install
 	$(PY) -m pytest -q $(PYTEST_ARGS)

@@ -8,6 +8,16 @@ Reads every ``<sweep>/*/metrics.csv`` (the job's algorithm and seed from its
 ``.hydra/overrides.yaml``), writes ``experiments/results/<name>.csv`` (algorithm, episode, mean
 and std of eval_reward and eval_error, number of seeds) and ``<name>.png`` (log x-axis), and prints
 a table of the final values and of the real episodes each algorithm needed to reach thresholds.
+
+    python experiments/aggregate.py multirun/fig3_throwing_model_based \
+        multirun/fig3_throwing_model_free --name fig3_throwing --at 40 60 --no-falls \
+        --best-achievable experiments/results/throwing_oracle.csv
+
+``--at``: the mean +- std eval error and fall rate at these episodes (the last evaluation at or
+before each); ``--no-falls``: a threshold counts only where the eval fall rate is 0 too (per
+seed: the first episode where that seed's own evaluation meets it; median and how many seeds
+got there); ``--best-achievable``: a per-target CSV (``error``, ``reward`` columns, e.g. the
+throwing oracle) drawn as a horizontal line.
 """
 
 from __future__ import annotations
@@ -55,13 +65,43 @@ def episodes_to_reach(points, threshold: float) -> float:
     return float("nan")
 
 
+def value_at(rows: list[dict], episode: float, key: str) -> float:
+    """The last evaluation at or before ``episode`` of one seed (nan: none)."""
+    before = [r for r in rows if r["episode"] <= episode and key in r]
+    return before[-1][key] if before else float("nan")
+
+
+def seed_reach(rows: list[dict], threshold: float, no_falls: bool) -> float:
+    """First episode where this seed's eval error <= threshold (and no falls)."""
+    for r in rows:
+        if r["eval_error"] <= threshold and (not no_falls or r.get("eval_fell_rate", 0.0) == 0):
+            return r["episode"]
+    return float("nan")
+
+
+def mean_std(values: list[float]) -> tuple[float, float]:
+    v = [x for x in values if not math.isnan(x)]
+    if not v:
+        return float("nan"), float("nan")
+    m = sum(v) / len(v)
+    return m, math.sqrt(sum((x - m) ** 2 for x in v) / len(v))
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("sweep", type=Path, nargs="+", help="one or more multirun directories")
     p.add_argument("--name", required=True)
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     p.add_argument("--thresholds", type=float, nargs="*", default=[1.0, 0.5, 0.3])
+    p.add_argument("--at", type=float, nargs="*", default=[], help="episodes to report")
+    p.add_argument("--no-falls", action="store_true", help="thresholds need fall rate 0")
+    p.add_argument("--best-achievable", type=Path, help="per-target CSV with error, reward")
     a = p.parse_args(argv)
+    best = None
+    if a.best_achievable:
+        with open(a.best_achievable) as f:
+            rows = list(csv.DictReader(f))
+        best = {k: sum(float(r[k]) for r in rows) / len(rows) for k in ("reward", "error")}
     runs = load_runs(a.sweep)
     if not runs:
         raise SystemExit(f"no */metrics.csv under {[str(x) for x in a.sweep]}")
@@ -90,9 +130,12 @@ def main(argv: list[str] | None = None) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4))
+    keys = ["eval_reward", "eval_error"]
+    if any("eval_fell_rate" in r for seeds in runs.values() for rows in seeds for r in rows):
+        keys.append("eval_fell_rate")
+    fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4))
     for algo, seeds in sorted(runs.items()):
-        for ax, key in zip(axes, ("eval_reward", "eval_error")):
+        for ax, key in zip(axes, keys):
             pts = curve(seeds, key)
             ep = [max(x[0], 1) for x in pts]
             m = [x[1] for x in pts]
@@ -104,7 +147,11 @@ def main(argv: list[str] | None = None) -> None:
             ax.set_xscale("log")
             ax.set_xlabel("real episodes")
             ax.set_ylabel(key.replace("_", " "))
-    axes[0].legend()
+    if best is not None:
+        for ax, key in zip(axes, ("reward", "error")):
+            ax.axhline(best[key], color="k", ls="--", lw=1, label="best achievable (oracle)")
+    axes[0].set_yscale("symlog", linthresh=1.0)
+    axes[0].legend(fontsize=8)
     axes[1].set_yscale("log")
     fig.suptitle(a.name)
     fig.tight_layout()
@@ -124,6 +171,31 @@ def main(argv: list[str] | None = None) -> None:
             f"| {algo} | {len(seeds)} | {rew[-1][0]:.0f} | {rew[-1][1]:.3f} +- {rew[-1][2]:.3f} | "
             f"{err[-1][1]:.3f} +- {err[-1][2]:.3f} | {reach} |"
         )
+    if a.at:
+        print()
+        print("| algorithm | " + " | ".join(f"error @ {e:.0f} (m) | fell @ {e:.0f}" for e in a.at) + " |")
+        print("|" + " --- |" * (1 + 2 * len(a.at)))
+        for algo, seeds in sorted(runs.items()):
+            cells = []
+            for e in a.at:
+                em, es = mean_std([value_at(rows, e, "eval_error") for rows in seeds])
+                fm, _ = mean_std([value_at(rows, e, "eval_fell_rate") for rows in seeds])
+                cells += [f"{em:.3f} +- {es:.3f}", f"{fm:.2f}"]
+            print(f"| {algo} | " + " | ".join(cells) + " |")
+    if a.no_falls or a.at:
+        print()
+        cond = " with no falls" if a.no_falls else ""
+        print(f"Per seed, real episodes until eval error <= threshold{cond} (median [min, max], seeds reached):")
+        for algo, seeds in sorted(runs.items()):
+            parts = []
+            for t in a.thresholds:
+                reach = sorted(x for x in (seed_reach(r, t, a.no_falls) for r in seeds) if not math.isnan(x))
+                if reach:
+                    med = reach[len(reach) // 2] if len(reach) % 2 else 0.5 * (reach[len(reach) // 2 - 1] + reach[len(reach) // 2])
+                    parts.append(f"{t} m: {med:.0f} [{reach[0]:.0f}, {reach[-1]:.0f}] ({len(reach)}/{len(seeds)})")
+                else:
+                    parts.append(f"{t} m: never (0/{len(seeds)})")
+            print(f"  {algo}: " + "; ".join(parts))
     print(f"wrote {a.out / (a.name + '.csv')} and {a.out / (a.name + '.png')}")
 
 

@@ -101,3 +101,25 @@ def test_gaussian_context_model_matches_moments():
     s = m.sample(20000, g)
     torch.testing.assert_close(s.mean(0), c.mean(0), atol=0.05, rtol=0)
     torch.testing.assert_close(s.std(0), c.std(0), atol=0.05, rtol=0)
+
+
+def test_sample_scale_tempers_the_draws_around_the_mean():
+    import pytest
+
+    from gpreps.errors import ConfigError
+
+    g = torch.Generator().manual_seed(0)
+    X = torch.rand(60, 2, generator=g, dtype=torch.float64)
+    Y = torch.sin(3 * X) + 0.1 * torch.randn(60, 2, generator=g, dtype=torch.float64)
+    Xs = torch.rand(7, 2, generator=g, dtype=torch.float64)
+    noise = torch.randn(7, 2, generator=g, dtype=torch.float64)
+    gp = {"num_inducing": 10, "iterations": 20}
+    full = GPNode("a", gp=gp).fit(X, Y)
+    half = GPNode("b", gp=gp, sample_scale=0.5).fit(X, Y)
+    zero = GPNode("c", gp=gp, sample_scale=0.0).fit(X, Y)
+    mean, var = full.predict(Xs)
+    torch.testing.assert_close(full.sample(Xs, noise), mean + var.sqrt() * noise)
+    torch.testing.assert_close(half.sample(Xs, noise), mean + 0.5 * var.sqrt() * noise)
+    torch.testing.assert_close(zero.sample(Xs, noise), mean)
+    with pytest.raises(ConfigError, match="sample_scale"):
+        GPNode("d", sample_scale=-1.0)

@@ -5,6 +5,7 @@ nodes:
     _target_: gpreps.models.graph.GPNode
     delta: true
     max_points: 3000
+    sample_scale: 0.3            # tempered per-step draws: the PD loop turns white noise into CoP spikes
     gp: {num_inducing: 100, approximation: fitc, iterations: 100}
   release:                       # (q, qd)(t_r) -> ball (x, y, vx, vy)
     _target_: gpreps.models.graph.GPNode

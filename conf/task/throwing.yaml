@@ -27,5 +27,5 @@ demo_swing_amplitude: [0.0, 0.0, 0.0, 1.0]
 demo_windup: [0.2, 1.0]          # s
 demo_swing: [0.7, 1.5]           # s
 demo_release: 0.8                # s
-initial_weight_std: 0.1          # rad: max change a weight's std makes to its joint's desired angle
+initial_weight_std: 0.02         # rad: max change a weight's std makes to its joint's desired angle (0.1 makes every throw collapse)
 initial_release_std: 0.05        # s

@@ -87,6 +87,10 @@ class GPNode(Node):
         angle_dims: output columns that are angles; their predictions are wrapped to (-pi, pi].
         max_points: subsample (deterministically, evenly) to at most this many training points.
         gp: keyword arguments of SparseGP (num_inducing, approximation, ard, ...).
+        sample_scale: sampled transitions are ``mean + sample_scale * std * noise``; 1 (the
+            default) draws from the GP's predictive as the paper does, 0 propagates the mean.
+            Values below 1 temper the independent per-step draws, which a feedback controller in
+            the loop turns into jittery torques (see ``conf/model/throwing.yaml``).
     """
 
     def __init__(
@@ -97,8 +101,12 @@ class GPNode(Node):
         angle_dims: Sequence[int] = (),
         max_points: int | None = None,
         gp: Mapping | None = None,
+        sample_scale: float = 1.0,
     ) -> None:
         self.name = name
+        if not 0.0 <= float(sample_scale) < float("inf"):
+            raise ConfigError(f"node {name!r}: sample_scale={sample_scale!r} must be >= 0")
+        self.sample_scale = float(sample_scale)
         self.delta = bool(delta)
         self.delta_dims = list(delta_dims) if delta_dims is not None else None
         self.angle_dims = list(angle_dims)
@@ -161,6 +169,8 @@ class GPNode(Node):
             raise ModelFitError(f"node {self.name!r} is used before it was fitted")
         if self._workspace is None:
             self._workspace = PredictWorkspace()  # scratch buffers reused across steps
+        if self.sample_scale != 1.0:
+            noise = noise * self.sample_scale
         y = sample_predictive(self._cache, X, noise, workspace=self._workspace)
         if self.delta:
             y = y + self._base(X)

@@ -29,7 +29,12 @@ rewards are bad (paper; about -430 on every target). Its exploration (:meth:`ini
 per entry: a weight's std moves its joint's desired angle by at most ``initial_weight_std`` rad
 (the late basis functions act through a small phase, so their weights need ~100x larger steps
 for the same motion, see :meth:`weight_response`); the release time's is
-``initial_release_std`` s.
+``initial_release_std`` s. The default 0.02 rad keeps the exploratory throws near the
+demonstration: at 0.1 rad the summed perturbations of the 40 weights saturate the ankle on 85%
+of the steps and every throw collapses (the chain swings around the ankle, tracking errors of
+~3 rad), which teaches a forward model nothing; at 0.02 rad the worst tracking error of a throw
+is 0.3 - 0.6 rad (median over throws, per joint), the dynamics GP's one-step error is 0.1 - 2% of the change's variance after 10
+throws, and model-free REPS learns faster too (eval reward -81 vs -108 after 1000 episodes).
 
 Reward constants. c1 = ``fall_penalty`` = 100: a short fall (the CoP 0.1 m outside the foot for
 0.2 s) costs 10, one control step of lift-off 100, both more than missing by 5 m; the initial
@@ -121,7 +126,7 @@ class ThrowingTask(Task):
         demo_windup: Sequence[float] = (0.2, 1.0),
         demo_swing: Sequence[float] = (0.7, 1.5),
         demo_release: float = 0.8,
-        initial_weight_std: float = 0.1,
+        initial_weight_std: float = 0.02,
         initial_release_std: float = 0.05,
     ) -> None:
         super().__init__(context_names, context_low, context_high, eval_grid)

@@ -145,3 +145,47 @@ def test_node_data_shapes(task, initial_throws):
     assert X.ndim == 2 and X.shape[1] == 4 and X.shape == Y.shape and X.shape[0] >= N
     with pytest.raises(KeyError):
         task.node_data("nope", eps)
+
+
+def test_gpreps_smoke_run_on_throwing(tmp_path):
+    """GPREPS end to end on throwing at a toy scale: real throws, the three GP nodes fitted,
+    predicted roll-outs scored, REPS updates, evaluation on the 5 x 5 grid."""
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from gpreps.cli import build_trainer
+
+    conf = Path(__file__).resolve().parents[2] / "conf"
+    small_gp = "{num_inducing: 15, approximation: fitc, iterations: 10}"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose(
+            config_name="config",
+            overrides=[
+                "task=throwing",
+                "algorithm=gpreps",
+                "logger=none",
+                "trainer.progress=false",
+                "trainer.max_episodes=6",
+                "algorithm.initial_episodes=4",
+                "algorithm.source.samples=30",
+                "algorithm.source.trajectories=3",
+                f"model.nodes.dynamics.gp={small_gp}",
+                f"model.nodes.release.gp={small_gp}",
+                f"model.nodes.flight.gp={small_gp}",
+            ],
+        )
+    trainer = build_trainer(cfg, tmp_path / "run")
+    before = trainer.policy.mean(trainer.task.eval_contexts()).clone()
+    last = trainer.run()
+    assert last["episode"] == 6
+    updates = [m for m in trainer.metrics if m.get("samples")]
+    assert [m["episode"] for m in updates] == [4, 5, 6]  # after the initial 4, then each throw
+    for m in updates:
+        assert m["samples"] == 30 and m["dropped_trajectories"] == 0
+        assert m["fit_s"] > 0 and m["rollout_s"] > 0 and m["kl"] > 0
+    for m in trainer.metrics:
+        assert math.isfinite(m["eval_error"]) and 0.0 <= m["eval_fell_rate"] <= 1.0
+    after = trainer.policy.mean(trainer.task.eval_contexts())
+    assert not torch.allclose(before, after)
+    assert len(list((tmp_path / "run" / "episodes").glob("*.pt"))) == 6

@@ -1,0 +1,24 @@
+# @package _global_
+# Paper Fig. 3 (model-based half): GPREPS and GP direct on ball throwing, 5 seeds, 60 real
+# episodes (10 initial + 1 per update), M = 500 artificial samples x L = 20 trajectories.
+#   gpreps-train -m experiment=fig3_throwing_model_based
+#   python experiments/aggregate.py multirun/fig3_throwing_model_based multirun/fig3_throwing_model_free \
+#       --name fig3_throwing --task throwing
+defaults:
+  - override /task: throwing
+  - override /logger: tensorboard
+  - override /hydra/launcher: joblib
+
+trainer:
+  max_episodes: 60
+  progress: false
+
+hydra:
+  launcher:
+    n_jobs: 2
+  sweep:
+    dir: multirun/fig3_throwing_model_based
+  sweeper:
+    params:
+      algorithm: gpreps,gp_direct
+      seed: 0,1,2,3,4
