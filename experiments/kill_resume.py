@@ -49,7 +49,7 @@ def stored(run_dir: Path) -> int:
 def metrics(run_dir: Path) -> list[dict]:
     with open(run_dir / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
-    drop = {"update_s", "fit_s", "rollout_s"}  # wall times differ between runs
+    drop = {"update_s", "fit_s", "rollout_s", "wall_s"}  # wall times differ between runs
     return [{k: v for k, v in r.items() if k not in drop} for r in rows]
 
 

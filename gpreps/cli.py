@@ -68,6 +68,8 @@ def summary_line(row: dict, run_dir: str | Path) -> str:
         f"max error {row.get('eval_error_max', float('nan')):.4g}",
     ]
     parts += [f"{k[5:-5]} rate {v:.2f}" for k, v in row.items() if k.endswith("_rate")]
+    if "wall_s" in row:
+        parts.append(f"wall time {row['wall_s'] / 60:.1f} min")
     return (
         "gpreps: "
         + ", ".join(parts)

@@ -149,6 +149,9 @@ class Trainer:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.store = EpisodeStore(self.run_dir / "episodes")
         self._resume()
+        # wall_s: seconds of work on this run so far, carried over a resume
+        done = float(self.metrics[-1].get("wall_s", 0.0)) if self.metrics else 0.0
+        self._wall_start = time.perf_counter() - done
 
     # -- persistence -----------------------------------------------------------------------
     @property
@@ -316,6 +319,7 @@ class Trainer:
         row.update(stats)
         ent = self.policy.entropy(self.task.eval_contexts())
         row["entropy"] = float(ent.mean())
+        row["wall_s"] = time.perf_counter() - self._wall_start
         return row
 
     def run(self) -> dict[str, float]:

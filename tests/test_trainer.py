@@ -65,6 +65,10 @@ def test_resume_continues_exactly(tmp_path):
         torch.testing.assert_close(a.context, b.context, rtol=0, atol=0)
         torch.testing.assert_close(a.omega, b.omega, rtol=0, atol=0)
     assert [r["eval_reward"] for r in full.metrics] == [r["eval_reward"] for r in resumed.metrics]
+    # wall time: cumulative over the interrupted run, carried over the resume
+    walls = [r["wall_s"] for r in resumed.metrics]
+    assert walls == sorted(walls) and walls[0] >= 0
+    assert walls[2] == part.metrics[2]["wall_s"]  # the rows before the resume are kept as they were
 
 
 def test_other_seed_on_existing_run_is_refused(tmp_path):
