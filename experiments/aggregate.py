@@ -40,7 +40,24 @@ def load_runs(sweeps: list[Path]) -> dict[str, list[list[dict]]]:
         with open(metrics) as f:
             rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
         runs[algorithm].append([r for r in rows if "eval_reward" in r])
+        updates = [r["update_s"] for r in rows if "update_s" in r]
+        wall = rows[-1].get("wall_s") if rows else None
+        if wall is None:  # runs from before the wall_s column: the job's file times
+            start = (metrics.parent / ".hydra" / "overrides.yaml").stat().st_mtime
+            wall = metrics.stat().st_mtime - start
+        TIMING[algorithm].append((updates, wall))
     return runs
+
+
+TIMING: dict[str, list[tuple[list[float], float]]] = defaultdict(list)
+
+
+def median(v: list[float]) -> float:
+    v = sorted(v)
+    if not v:
+        return float("nan")
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
 
 
 def curve(rows_per_seed: list[list[dict]], key: str) -> list[tuple[float, float, float, int]]:
@@ -67,6 +84,8 @@ def episodes_to_reach(points, threshold: float) -> float:
 
 def value_at(rows: list[dict], episode: float, key: str) -> float:
     """The last evaluation at or before ``episode`` of one seed (nan: none)."""
+    if not rows or max(r["episode"] for r in rows) < episode:
+        return float("nan")  # this seed's run has not got that far
     before = [r for r in rows if r["episode"] <= episode and key in r]
     return before[-1][key] if before else float("nan")
 
@@ -150,6 +169,8 @@ def main(argv: list[str] | None = None) -> None:
     if best is not None:
         for ax, key in zip(axes, ("reward", "error")):
             ax.axhline(best[key], color="k", ls="--", lw=1, label="best achievable (oracle)")
+    if len(axes) > 2:
+        axes[2].set_ylim(-0.05, 1.05)
     axes[0].set_yscale("symlog", linthresh=1.0)
     axes[0].legend(fontsize=8)
     axes[1].set_yscale("log")
@@ -173,14 +194,16 @@ def main(argv: list[str] | None = None) -> None:
         )
     if a.at:
         print()
-        print("| algorithm | " + " | ".join(f"error @ {e:.0f} (m) | fell @ {e:.0f}" for e in a.at) + " |")
-        print("|" + " --- |" * (1 + 2 * len(a.at)))
+        cols = " | ".join(f"reward @ {e:.0f} | error @ {e:.0f} (m) | fell @ {e:.0f}" for e in a.at)
+        print(f"| algorithm | {cols} |")
+        print("|" + " --- |" * (1 + 3 * len(a.at)))
         for algo, seeds in sorted(runs.items()):
             cells = []
             for e in a.at:
+                rm, rs = mean_std([value_at(rows, e, "eval_reward") for rows in seeds])
                 em, es = mean_std([value_at(rows, e, "eval_error") for rows in seeds])
                 fm, _ = mean_std([value_at(rows, e, "eval_fell_rate") for rows in seeds])
-                cells += [f"{em:.3f} +- {es:.3f}", f"{fm:.2f}"]
+                cells += [f"{rm:.2f} +- {rs:.2f}", f"{em:.3f} +- {es:.3f}", f"{fm:.2f}"]
             print(f"| {algo} | " + " | ".join(cells) + " |")
     if a.no_falls or a.at:
         print()
@@ -196,6 +219,14 @@ def main(argv: list[str] | None = None) -> None:
                 else:
                     parts.append(f"{t} m: never (0/{len(seeds)})")
             print(f"  {algo}: " + "; ".join(parts))
+    print()
+    print("Wall time (this machine): median seconds per policy update, median minutes per run")
+    for algo, jobs in sorted(TIMING.items()):
+        ups = [u for updates, _ in jobs for u in updates]
+        print(
+            f"  {algo}: {median(ups):.2f} s per update ({len(ups)} updates), "
+            f"{median([w for _, w in jobs]) / 60:.1f} min per run ({len(jobs)} runs)"
+        )
     print(f"wrote {a.out / (a.name + '.csv')} and {a.out / (a.name + '.png')}")
 
 
