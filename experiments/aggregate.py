@@ -208,14 +208,24 @@ def main(argv: list[str] | None = None) -> None:
     if a.no_falls or a.at:
         print()
         cond = " with no falls" if a.no_falls else ""
-        print(f"Per seed, real episodes until eval error <= threshold{cond} (median [min, max], seeds reached):")
+        print(
+            f"Per seed, real episodes until eval error <= threshold{cond} (median [min, max], seeds reached):"
+        )
         for algo, seeds in sorted(runs.items()):
             parts = []
             for t in a.thresholds:
-                reach = sorted(x for x in (seed_reach(r, t, a.no_falls) for r in seeds) if not math.isnan(x))
+                reach = sorted(
+                    x for x in (seed_reach(r, t, a.no_falls) for r in seeds) if not math.isnan(x)
+                )
                 if reach:
-                    med = reach[len(reach) // 2] if len(reach) % 2 else 0.5 * (reach[len(reach) // 2 - 1] + reach[len(reach) // 2])
-                    parts.append(f"{t} m: {med:.0f} [{reach[0]:.0f}, {reach[-1]:.0f}] ({len(reach)}/{len(seeds)})")
+                    med = (
+                        reach[len(reach) // 2]
+                        if len(reach) % 2
+                        else 0.5 * (reach[len(reach) // 2 - 1] + reach[len(reach) // 2])
+                    )
+                    parts.append(
+                        f"{t} m: {med:.0f} [{reach[0]:.0f}, {reach[-1]:.0f}] ({len(reach)}/{len(seeds)})"
+                    )
                 else:
                     parts.append(f"{t} m: never (0/{len(seeds)})")
             print(f"  {algo}: " + "; ".join(parts))

@@ -1,0 +1,72 @@
+"""experiments/aggregate.py on a hand-made sweep: curves, values at episodes, no-fall thresholds."""
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+spec = importlib.util.spec_from_file_location("aggregate", ROOT / "experiments" / "aggregate.py")
+aggregate = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(aggregate)
+
+
+def job(sweep: Path, seed: int, rows: list[dict]) -> None:
+    d = sweep / f"algorithm=gpreps,seed={seed}"
+    (d / ".hydra").mkdir(parents=True)
+    (d / ".hydra" / "overrides.yaml").write_text(f"- algorithm=gpreps\n- seed={seed}\n")
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def row(ep, err, fell, wall):
+    return {
+        "episode": ep,
+        "eval_reward": -err,
+        "eval_error": err,
+        "eval_fell_rate": fell,
+        "update_s": 2.0,
+        "wall_s": wall,
+    }
+
+
+def test_aggregate_values_thresholds_and_timing(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    # seed 0 reaches 0.1 m at episode 20 but still falls there; no falls from episode 30
+    job(sweep, 0, [row(0, 5.0, 1, 0), row(20, 0.1, 0.2, 60), row(30, 0.05, 0, 90)])
+    # seed 1 never gets below 0.5 m; its run ends at episode 20
+    job(sweep, 1, [row(0, 5.0, 1, 0), row(10, 1.0, 0, 30), row(20, 0.5, 0, 60)])
+    oracle = tmp_path / "oracle.csv"
+    oracle.write_text("target_x,target_y,error,fell,reward\n5,0,0.001,0,-0.1\n6,0,0.003,0,-0.3\n")
+    aggregate.main(
+        [
+            str(sweep),
+            "--name",
+            "t",
+            "--out",
+            str(tmp_path),
+            "--thresholds",
+            "0.1",
+            "--at",
+            "20",
+            "30",
+            "--no-falls",
+            "--best-achievable",
+            str(oracle),
+        ]
+    )
+    out = capsys.readouterr().out
+    with open(tmp_path / "t.csv") as f:
+        curve = {int(r["episode"]): r for r in csv.DictReader(f)}
+    assert float(curve[20]["error_mean"]) == pytest.approx(0.3)  # (0.1 + 0.5) / 2
+    assert int(curve[30]["seeds"]) == 1
+    # @20 both seeds; @30 only seed 0 (seed 1 never got there: nan, not its last value)
+    assert (
+        "| -0.30 +- 0.20 | 0.300 +- 0.200 | 0.10 | -0.05 +- 0.00 | 0.050 +- 0.000 | 0.00 |" in out
+    )
+    assert "0.1 m: 30 [30, 30] (1/2)" in out  # episode 20 does not count: it fell
+    assert "2.00 s per update (6 updates)" in out
+    assert (tmp_path / "t.png").stat().st_size > 0
