@@ -208,23 +208,17 @@ def main(argv: list[str] | None = None) -> None:
     if a.no_falls or a.at:
         print()
         cond = " with no falls" if a.no_falls else ""
-        print(
-            f"Per seed, real episodes until eval error <= threshold{cond} (median [min, max], seeds reached):"
-        )
+        print(f"Per seed, real episodes until eval error <= threshold{cond}")
+        print("(median [min, max], seeds that got there):")
         for algo, seeds in sorted(runs.items()):
             parts = []
             for t in a.thresholds:
-                reach = sorted(
-                    x for x in (seed_reach(r, t, a.no_falls) for r in seeds) if not math.isnan(x)
-                )
+                reach = [seed_reach(r, t, a.no_falls) for r in seeds]
+                reach = sorted(x for x in reach if not math.isnan(x))
                 if reach:
-                    med = (
-                        reach[len(reach) // 2]
-                        if len(reach) % 2
-                        else 0.5 * (reach[len(reach) // 2 - 1] + reach[len(reach) // 2])
-                    )
+                    got = f"({len(reach)}/{len(seeds)})"
                     parts.append(
-                        f"{t} m: {med:.0f} [{reach[0]:.0f}, {reach[-1]:.0f}] ({len(reach)}/{len(seeds)})"
+                        f"{t} m: {median(reach):.0f} [{reach[0]:.0f}, {reach[-1]:.0f}] {got}"
                     )
                 else:
                     parts.append(f"{t} m: never (0/{len(seeds)})")
