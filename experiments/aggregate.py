@@ -113,6 +113,9 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
     p.add_argument("--thresholds", type=float, nargs="*", default=[1.0, 0.5, 0.3])
     p.add_argument("--at", type=float, nargs="*", default=[], help="episodes to report")
+    p.add_argument(
+        "--reward-thresholds", type=float, nargs="*", default=[], help="mean eval reward levels"
+    )
     p.add_argument("--no-falls", action="store_true", help="thresholds need fall rate 0")
     p.add_argument("--best-achievable", type=Path, help="per-target CSV with error, reward")
     a = p.parse_args(argv)
@@ -192,6 +195,16 @@ def main(argv: list[str] | None = None) -> None:
             f"| {algo} | {len(seeds)} | {rew[-1][0]:.0f} | {rew[-1][1]:.3f} +- {rew[-1][2]:.3f} | "
             f"{err[-1][1]:.3f} +- {err[-1][2]:.3f} | {reach} |"
         )
+    if a.reward_thresholds:
+        print()
+        print("Real episodes until the seeds' mean eval reward >= level:")
+        for algo, seeds in sorted(runs.items()):
+            rew = curve(seeds, "eval_reward")
+            hits = []
+            for level in a.reward_thresholds:
+                ep = next((e for e, m, _, _ in rew if m >= level), float("nan"))
+                hits.append(f"{level:g}: {'never' if math.isnan(ep) else f'{ep:.0f}'}")
+            print(f"  {algo}: " + "; ".join(hits))
     if a.at:
         print()
         cols = " | ".join(f"reward @ {e:.0f} | error @ {e:.0f} (m) | fell @ {e:.0f}" for e in a.at)
