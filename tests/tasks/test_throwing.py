@@ -189,3 +189,19 @@ def test_gpreps_smoke_run_on_throwing(tmp_path):
     after = trainer.policy.mean(trainer.task.eval_contexts())
     assert not torch.allclose(before, after)
     assert len(list((tmp_path / "run" / "episodes").glob("*.pt"))) == 6
+
+    # gpreps-eval on the run: one row per target with the task's fall flag
+    import csv
+
+    from omegaconf import OmegaConf
+
+    from gpreps.cli import evaluate
+
+    (tmp_path / "run" / ".hydra").mkdir()
+    OmegaConf.save(cfg, tmp_path / "run" / ".hydra" / "config.yaml")
+    contexts = tmp_path / "targets.csv"
+    contexts.write_text("target_x,target_y\n6.0,1.1\n14.5,1.2\n")
+    evaluate([str(tmp_path / "run"), "--contexts", str(contexts), "--out", str(tmp_path / "o.csv")])
+    rows = list(csv.DictReader(open(tmp_path / "o.csv")))
+    assert [r["target_x"] for r in rows] == ["6.0", "14.5"]
+    assert all(r["fell"] in ("0.0", "1.0") and float(r["error"]) >= 0 for r in rows)
