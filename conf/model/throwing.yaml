@@ -5,7 +5,10 @@ nodes:
     _target_: gpreps.models.graph.GPNode
     delta: true
     max_points: 3000
-    sample_scale: 0.3            # tempered per-step draws: the PD loop turns white noise into CoP spikes
+    # Tempered per-step draws: at 1 the PD loop turns the white per-step noise into torque and
+    # CoP spikes; the predicted balance penalty then correlates 0.31 with the true one over
+    # 100 throws, 0.75 at 0.3 (experiments/results/throwing_diagnostics.txt).
+    sample_scale: 0.3
     gp: {num_inducing: 100, approximation: fitc, iterations: 100}
   release:                       # (q, qd)(t_r) -> ball (x, y, vx, vy)
     _target_: gpreps.models.graph.GPNode
