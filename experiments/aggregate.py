@@ -37,6 +37,10 @@ def load_runs(sweeps: list[Path]) -> dict[str, list[list[dict]]]:
         overrides = yaml.safe_load((metrics.parent / ".hydra" / "overrides.yaml").read_text())
         kv = dict(o.split("=", 1) for o in overrides)
         algorithm = kv.get("algorithm", "reps")
+        hydra_yaml = metrics.parent / ".hydra" / "hydra.yaml"
+        if hydra_yaml.exists():  # the algorithm chosen, also where an experiment set it
+            choices = yaml.safe_load(hydra_yaml.read_text())["hydra"]["runtime"]["choices"]
+            algorithm = choices.get("algorithm", algorithm)
         with open(metrics) as f:
             rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
         runs[algorithm].append([r for r in rows if "eval_reward" in r])
