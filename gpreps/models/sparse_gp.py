@@ -1150,7 +1150,7 @@ class SparseGP:
         Ys = (Y64 - y_shift) / y_scale
         Z0 = _init_inducing(Xs, self.num_inducing, self.seed)
         if Z0.shape[0] < self.num_inducing:
-            logger.info(
+            logger.debug(
                 "%s: %d unique training inputs, using m=%d pseudo inputs instead of %d",
                 self.name,
                 Z0.shape[0],
