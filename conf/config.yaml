@@ -13,6 +13,8 @@ trainer:
   max_episodes: ${algorithm.max_episodes}   # budget of real episodes (default: the algorithm's)
   eval_every: 1          # evaluate the policy mean every this many updates
   progress: true         # progress bar over real episodes
+  num_threads: null      # torch intra-op threads (null: torch's default); results repeat exactly
+                         # only for the same thread count (round-off grows over the updates)
 
 hydra:
   run:

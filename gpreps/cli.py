@@ -15,7 +15,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from gpreps.errors import ConfigError, GPREPSError, ShapeError
+from gpreps.errors import ConfigError, GPREPSError, ShapeError, check_positive
 from gpreps.trainer import Trainer, derive_generator, load_policy
 
 log = logging.getLogger(__name__)
@@ -45,6 +45,12 @@ def build_trainer(cfg: DictConfig, run_dir: str | Path) -> Trainer:
     source = _build(algo.source, "algorithm.source")
     logger = _build(cfg.logger, "logger", run_dir=str(run_dir))
     t = cfg.trainer
+    threads = t.get("num_threads")
+    if threads is not None:  # process-wide: runs repeat exactly only for the same thread count
+        if isinstance(threads, bool) or not isinstance(threads, int):
+            raise ConfigError(f"trainer.num_threads={threads!r} must be an int >= 1 or null")
+        check_positive("trainer.num_threads", threads)
+        torch.set_num_threads(int(threads))
     return Trainer(
         task=task,
         learner=learner,

@@ -60,6 +60,8 @@ def test_eval_rejects_wrong_columns(run_dir, tmp_path, capsys):
         ("algorithm=nosuch", "nosuch"),
         ("task=nosuch", "nosuch"),
         ("algorithm.learner.epsilon=0", "epsilon=0"),
+        ("trainer.num_threads=0", "trainer.num_threads=0"),
+        ("trainer.num_threads=two", "trainer.num_threads='two'"),
     ],
 )
 def test_bad_input_is_named_before_any_episode(tmp_path, override, message):

@@ -182,3 +182,12 @@ def test_model_based_learners_learn_cannon(tmp_path, algorithm):
     assert last["eval_reward"] > first["eval_reward"] + 1.0, (first, last)
     if algorithm == "gpreps":
         assert last["dropped_trajectories"] == 0
+
+
+def test_num_threads_sets_torch_threads(tmp_path):
+    before = torch.get_num_threads()
+    try:
+        make(tmp_path, "algorithm=reps", "trainer.num_threads=1")
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)
