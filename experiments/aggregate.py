@@ -10,14 +10,14 @@ and std of eval_reward and eval_error, number of seeds) and ``<name>.png`` (log 
 a table of the final values and of the real episodes each algorithm needed to reach thresholds.
 
     python experiments/aggregate.py multirun/fig3_throwing_model_based \
-        multirun/fig3_throwing_model_free --name fig3_throwing --at 40 60 --no-falls \
-        --best-achievable experiments/results/throwing_oracle.csv
+        multirun/fig3_throwing_reps multirun/fig3_throwing_extra_context --name fig3_throwing \
+        --at 40 60 --no-falls --best-achievable experiments/results/throwing_oracle.csv
 
-``--at``: the mean +- std eval error and fall rate at these episodes (the last evaluation at or
-before each); ``--no-falls``: a threshold counts only where the eval fall rate is 0 too (per
-seed: the first episode where that seed's own evaluation meets it; median and how many seeds
-got there); ``--best-achievable``: a per-target CSV (``error``, ``reward`` columns, e.g. the
-throwing oracle) drawn as a horizontal line.
+``--at``: the mean +- std eval reward, eval error and fall rate at these episodes (the last
+evaluation at or before each); ``--no-falls``: a threshold counts only where the eval fall rate
+is 0 too (per seed: the first episode where that seed's own evaluation meets it; median and how
+many seeds got there); ``--best-achievable``: a per-target CSV (``error``, ``reward`` columns,
+e.g. the throwing oracle) drawn as a horizontal line.
 """
 
 from __future__ import annotations
@@ -25,14 +25,17 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import statistics
 from collections import defaultdict
 from pathlib import Path
 
 import yaml
 
 
-def load_runs(sweeps: list[Path]) -> dict[str, list[list[dict]]]:
+def load_runs(sweeps: list[Path]) -> tuple[dict[str, list[list[dict]]], dict]:
+    """Per algorithm: each seed's evaluated rows, and each job's (update seconds, wall seconds)."""
     runs: dict[str, list[list[dict]]] = defaultdict(list)
+    timing: dict[str, list[tuple[list[float], float]]] = defaultdict(list)
     for metrics in sorted(m for sweep in sweeps for m in sweep.glob("*/metrics.csv")):
         overrides = yaml.safe_load((metrics.parent / ".hydra" / "overrides.yaml").read_text())
         kv = dict(o.split("=", 1) for o in overrides)
@@ -49,19 +52,12 @@ def load_runs(sweeps: list[Path]) -> dict[str, list[list[dict]]]:
         if wall is None:  # runs from before the wall_s column: the job's file times
             start = (metrics.parent / ".hydra" / "overrides.yaml").stat().st_mtime
             wall = metrics.stat().st_mtime - start
-        TIMING[algorithm].append((updates, wall))
-    return runs
-
-
-TIMING: dict[str, list[tuple[list[float], float]]] = defaultdict(list)
+        timing[algorithm].append((updates, wall))
+    return runs, timing
 
 
 def median(v: list[float]) -> float:
-    v = sorted(v)
-    if not v:
-        return float("nan")
-    n = len(v)
-    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+    return statistics.median(v) if v else float("nan")
 
 
 def curve(rows_per_seed: list[list[dict]], key: str) -> list[tuple[float, float, float, int]]:
@@ -72,9 +68,7 @@ def curve(rows_per_seed: list[list[dict]], key: str) -> list[tuple[float, float,
     out = []
     for ep in sorted(by_episode):
         v = by_episode[ep]
-        m = sum(v) / len(v)
-        s = math.sqrt(sum((x - m) ** 2 for x in v) / len(v))
-        out.append((ep, m, s, len(v)))
+        out.append((ep, statistics.fmean(v), statistics.pstdev(v), len(v)))
     return out
 
 
@@ -106,8 +100,7 @@ def mean_std(values: list[float]) -> tuple[float, float]:
     v = [x for x in values if not math.isnan(x)]
     if not v:
         return float("nan"), float("nan")
-    m = sum(v) / len(v)
-    return m, math.sqrt(sum((x - m) ** 2 for x in v) / len(v))
+    return statistics.fmean(v), statistics.pstdev(v)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -128,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
         with open(a.best_achievable) as f:
             rows = list(csv.DictReader(f))
         best = {k: sum(float(r[k]) for r in rows) / len(rows) for k in ("reward", "error")}
-    runs = load_runs(a.sweep)
+    runs, timing = load_runs(a.sweep)
     if not runs:
         raise SystemExit(f"no */metrics.csv under {[str(x) for x in a.sweep]}")
     a.out.mkdir(parents=True, exist_ok=True)
@@ -242,7 +235,7 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {algo}: " + "; ".join(parts))
     print()
     print("Wall time (this machine): median seconds per policy update, median minutes per run")
-    for algo, jobs in sorted(TIMING.items()):
+    for algo, jobs in sorted(timing.items()):
         ups = [u for updates, _ in jobs for u in updates]
         print(
             f"  {algo}: {median(ups):.2f} s per update ({len(ups)} updates), "

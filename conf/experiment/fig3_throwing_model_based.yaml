@@ -2,8 +2,9 @@
 # Paper Fig. 3 (model-based half): GPREPS and GP direct on ball throwing, 5 seeds, 60 real
 # episodes (10 initial + 1 per update), M = 500 artificial samples x L = 20 trajectories.
 #   gpreps-train -m experiment=fig3_throwing_model_based
-#   python experiments/aggregate.py multirun/fig3_throwing_model_based multirun/fig3_throwing_model_free \
-#       --name fig3_throwing --task throwing
+#   then experiment=fig3_throwing_reps and experiment=fig3_throwing_extra_context, and
+#   python experiments/aggregate.py multirun/fig3_throwing_model_based multirun/fig3_throwing_reps \
+#       multirun/fig3_throwing_extra_context --name fig3_throwing   (flags: README)
 defaults:
   - override /task: throwing
   - override /logger: tensorboard
