@@ -4,12 +4,14 @@
 
 1. For each ``initial_weight_std`` (rad): the initial policy's exploratory throws on the
    simulator (200 throws): quantiles of the landing x, the median balance penalty
-   (c1 sum f_c), and the median over throws of the worst per-joint tracking error.
+   (c1 sum f_c), the median over throws of the worst per-joint tracking error, and the share
+   of control steps at which the ankle torque is at its limit.
 2. Forward-model fidelity: fit the throwing graph (``conf/model/throwing.yaml``) on 10
    exploratory throws, then for 100 new (context, omega) pairs compare the true reward terms
    with the mean over L = 20 predicted throws, for each dynamics ``sample_scale``: the means
    and the correlation across the 100 pairs (REPS weighs samples by their predicted return,
-   so the correlation is what matters).
+   so the correlation is what matters). Also the dynamics GP's one-step error on the new
+   throws' transitions, per output (q, qd), as a fraction of the state change's variance.
 """
 
 from __future__ import annotations
@@ -49,10 +51,12 @@ def exploration(std: float, n: int = 200) -> None:
     x = torch.nanquantile(landing_x(out["ball"]), q)
     bal = terms(task, out, contexts)["balance"].median()
     track = (out["q"] - task.desired(omegas)[0]).abs().amax(-2).median(0).values
+    ankle = out["u"][..., 0].abs() >= task.torque_limit[0] * (1 - 1e-9)
     print(
         f"initial_weight_std {std}: landing x 5/25/50/75/95% {[round(v, 2) for v in x.tolist()]}"
         f" m, median balance penalty {bal:.0f}, worst tracking error per joint (median) "
-        f"{[round(v, 2) for v in track.tolist()]} rad"
+        f"{[round(v, 2) for v in track.tolist()]} rad, ankle at its torque limit on "
+        f"{float(ankle.double().mean()):.0%} of the steps"
     )
 
 
@@ -71,7 +75,15 @@ def fidelity(std: float, scale: float, train: int = 10, test: int = 100, L: int 
     graph.to(dtype=torch.float64)
     c = task.sample_contexts(test, g)
     w = policy.sample(c, g)
-    real = terms(task, task.simulate(c, w), c)
+    truth = task.simulate(c, w)
+    if scale == 1.0:
+        new = [SimpleNamespace(outcome={k: v[i] for k, v in truth.items()}) for i in range(test)]
+        X, Y = task.node_data("dynamics", new)
+        mean, _ = graph["dynamics"].predict(X)
+        change = Y - X[:, :8]
+        nmse = ((mean - Y) ** 2).mean(0) / change.var(0)
+        print(f"dynamics GP one-step error / change variance: {[f'{v:.3f}' for v in nmse]}")
+    real = terms(task, truth, c)
     pred = terms(task, task.rollout(graph, c, w, L, g), c[:, None].expand(-1, L, -1))
     parts = []
     for k in real:

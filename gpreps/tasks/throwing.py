@@ -30,12 +30,14 @@ per entry: a weight's std moves its joint's desired angle by at most ``initial_w
 (the late basis functions act through a small phase, so their weights need ~100x larger steps
 for the same motion, see :meth:`weight_response`); the release time's is
 ``initial_release_std`` s. The default 0.02 rad keeps the exploratory throws near the
-demonstration: at 0.1 rad the summed perturbations of the 40 weights saturate the ankle on 85%
+demonstration: at 0.1 rad the summed perturbations of the 40 weights saturate the ankle on 84%
 of the steps and every throw collapses (the chain swings around the ankle, tracking errors of
-~3 rad), which teaches a forward model nothing; at 0.02 rad the worst tracking error of a
-throw is 0.3 - 0.6 rad (median over throws, per joint), the dynamics GP's one-step error is
-0.1 - 2% of the change's variance after 10 throws, and model-free REPS learns faster too (eval
-reward -81 vs -108 after 1000 episodes).
+~3.5 rad), which teaches a forward model nothing; at 0.02 rad the worst tracking error of a
+throw is 0.05 - 0.5 rad (median over throws, per joint) and the dynamics GP's one-step error
+is 0.3 - 8% of the state change's variance after 10 throws
+(``experiments/throwing_diagnostics.py``), and model-free REPS learns faster too (eval reward
+-81 vs -108 after 1000 episodes, ``gpreps-train task=throwing algorithm=reps
+trainer.max_episodes=1000 trainer.eval_every=5 task.initial_weight_std=0.02`` vs ``=0.1``).
 
 Reward constants. c1 = ``fall_penalty`` = 100: a short fall (the CoP 0.1 m outside the foot for
 0.2 s) costs 10, one control step of lift-off 100, both more than missing by 5 m; the initial
