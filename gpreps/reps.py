@@ -51,7 +51,7 @@ from scipy.special import logsumexp
 from torch import Tensor
 
 from gpreps.errors import ConfigError, ShapeError, check_samples, check_shape
-from gpreps.policies.upper import LinearGaussianPolicy
+from gpreps.policies.upper import LinearGaussianPolicy, check_covariance_fit
 
 __all__ = ["ContextFeatures", "ContextualREPS", "DualResult", "solve_dual"]
 
@@ -337,6 +337,11 @@ class ContextualREPS:
         min_variance: absolute eigenvalue floor of the fitted Sigma (see
             `LinearGaussianPolicy.fit`).
         ridge: relative ridge on the context gain A in the fit.
+        covariance: the covariance fit, ``"ml"`` (textbook weighted ML, the paper's),
+            ``"old_mean"`` (around the sampling mean, unbiased; as bolero's C-REPS) or
+            ``"entropy"`` (ML with a bounded entropy loss per update); see
+            `gpreps.policies.upper`.
+        max_entropy_loss: entropy loss bound per update in nats (``covariance="entropy"``).
     """
 
     def __init__(
@@ -345,6 +350,8 @@ class ContextualREPS:
         features: str | ContextFeatures = "linear",
         min_variance: float = 1e-6,
         ridge: float = 1e-8,
+        covariance: str = "entropy",
+        max_entropy_loss: float = 1.0,
     ) -> None:
         self.epsilon = _check_epsilon(epsilon)
         self.features = (
@@ -356,6 +363,12 @@ class ContextualREPS:
             raise ConfigError(f"ridge={ridge!r} is out of range: it must be >= 0")
         self.min_variance = float(min_variance)
         self.ridge = float(ridge)
+        self.covariance = check_covariance_fit(covariance)
+        if not (max_entropy_loss >= 0 and math.isfinite(max_entropy_loss)):
+            raise ConfigError(
+                f"max_entropy_loss={max_entropy_loss!r} is out of range: it must be finite, >= 0"
+            )
+        self.max_entropy_loss = float(max_entropy_loss)
 
     def init_policy(self, initial: LinearGaussianPolicy) -> LinearGaussianPolicy:
         """The policy to start from: a copy of ``initial``."""
@@ -380,7 +393,13 @@ class ContextualREPS:
         ess = float(1.0 / (w**2).sum()) if bool(torch.isfinite(w).all()) else math.nan
         if res.success:
             policy.fit(
-                contexts, omegas, res.weights, ridge=self.ridge, min_variance=self.min_variance
+                contexts,
+                omegas,
+                res.weights,
+                ridge=self.ridge,
+                min_variance=self.min_variance,
+                covariance=self.covariance,
+                max_entropy_loss=self.max_entropy_loss,
             )
         else:
             logger.warning("REPS dual failed, keeping the previous policy: %s", res.message)

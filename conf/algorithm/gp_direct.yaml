@@ -3,6 +3,8 @@ learner:
   _target_: gpreps.reps.ContextualREPS
   epsilon: 1.0
   features: linear
+  covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (README)
+  max_entropy_loss: 1.0    # nats per update (covariance: entropy)
 source:
   _target_: gpreps.sampler.GPDirect
   samples: 500

@@ -14,8 +14,24 @@ Symbols (see docs/shapes.md):
 | `w_i`   | (N,)     | sample weights of a weighted ML fit (REPS, paper eq. 5) |
 
 `fit` is the weighted maximum-likelihood step of REPS ("Learning Upper-Level Policies"):
-weighted least squares for [a, A] and the weighted (ML, i.e. biased) covariance of the
-residuals for Sigma.
+weighted least squares for [a, A], then one of three covariance fits (``covariance=``), with
+normalised weights w_i and the old policy's mean mu_old(s) = a_old + A_old s:
+
+* ``"ml"`` (the textbook weighted ML estimate, the paper's; Deisenroth et al. 2013, eq. 2.71):
+  Sigma = sum_i w_i r_i r_i^T with r_i = omega_i - (a + A s_i), the residuals around the *new*
+  mean. The step the mean just took is not in Sigma, so on a steady slope the exploration
+  shrinks every update (it collapses long before the optimum; issue #9's sphere benchmark).
+* ``"old_mean"``: Sigma = sum_i w_i d_i d_i^T / (1 - sum_i w_i^2) with d_i = omega_i -
+  mu_old(s_i), around the mean the samples were *drawn* from, with the unbiased correction of a
+  weighted covariance (as bolero's C-REPS). The mean step stays in Sigma, so exploration grows
+  along a direction of progress (the rank-mu update of CMA-ES without its learning rate).
+* ``"entropy"``: the ``"ml"`` fit, then its entropy loss is bounded: if
+  H(Sigma_ml) < H(Sigma_old) - max_entropy_loss, Sigma moves back along the geodesic between
+  the two SPD matrices, Sigma(t) = L (L^-1 Sigma_ml L^-T)^t L^T (Sigma_old = L L^T), whose
+  log-determinant is linear in t, to the t where the loss is exactly ``max_entropy_loss``
+  nats. This is MORE's entropy bound (Abdolmaleki et al. 2015, beta = H_old - max_entropy_loss)
+  applied to the weighted ML fit: the shape of Sigma comes from the samples, the rate at which
+  its volume shrinks is bounded.
 
 Regularisation of `fit` (documented guard against collapse):
 
@@ -42,9 +58,72 @@ from torch import Tensor
 
 from gpreps.errors import ConfigError, ShapeError, check_positive, check_samples, check_shape
 
-__all__ = ["LinearGaussianPolicy"]
+__all__ = ["COVARIANCE_FITS", "LinearGaussianPolicy", "entropy_bounded", "weighted_linear_fit"]
 
 _REL_EIG_FLOOR = 1e-12
+
+COVARIANCE_FITS = ("ml", "old_mean", "entropy")
+"""The covariance fits of `LinearGaussianPolicy.fit` (module docstring)."""
+
+
+def check_covariance_fit(covariance: str) -> str:
+    """Raise ConfigError unless ``covariance`` is one of `COVARIANCE_FITS`."""
+    if covariance not in COVARIANCE_FITS:
+        raise ConfigError(f"covariance={covariance!r} is unknown; allowed: {list(COVARIANCE_FITS)}")
+    return covariance
+
+
+def weighted_linear_fit(s: Tensor, om: Tensor, w: Tensor, ridge: float) -> tuple[Tensor, Tensor]:
+    """Weighted least squares omega ~ a + A s (the mean step of the weighted ML fit).
+
+    Args:
+        s: (N, C) contexts, om: (N, W) omegas, w: (N,) non-negative weights summing to one.
+        ridge: relative ridge on A (module docstring).
+
+    Returns:
+        a (W,), A (W, C).
+    """
+    N = s.shape[0]
+    s_bar, om_bar = w @ s, w @ om
+    sc, oc = s - s_bar, om - om_bar
+    scatter = (sc * w[:, None]).transpose(0, 1) @ sc  # (C, C)
+    cross = (oc * w[:, None]).transpose(0, 1) @ sc  # (W, C)
+    if s.shape[1] > 0:
+        spread = s.var(dim=0, unbiased=False) if N > 1 else torch.zeros_like(s_bar)
+        scatter = scatter + torch.diag(ridge * spread)
+        # directions whose weighted spread is at round-off level (std < 1e-10 |s|) get A = 0
+        atol = 1e-20 * float((s**2).max()) + torch.finfo(s.dtype).tiny
+        A = cross @ torch.linalg.pinv(scatter, hermitian=True, atol=atol, rtol=1e-12)
+    else:
+        A = cross
+    return om_bar - A @ s_bar, A
+
+
+def entropy_bounded(Sigma_old: Tensor, Sigma_new: Tensor, max_loss: float) -> Tensor:
+    """Sigma_new, moved towards Sigma_old along the SPD geodesic until the entropy loss is
+    at most ``max_loss`` nats (module docstring, ``covariance="entropy"``).
+
+    Args:
+        Sigma_old: (W, W) positive definite; Sigma_new: (W, W) positive semi-definite.
+        max_loss: >= 0, the largest allowed 0.5 (log det Sigma_old - log det result).
+
+    Returns:
+        (W, W) symmetric; Sigma_new itself when its entropy loss is within the bound.
+    """
+    L = torch.linalg.cholesky(Sigma_old)
+    Li = torch.linalg.solve_triangular(
+        L, torch.eye(L.shape[0], dtype=L.dtype, device=L.device), upper=False
+    )
+    M = Li @ Sigma_new @ Li.transpose(0, 1)
+    lam, V = torch.linalg.eigh(0.5 * (M + M.transpose(0, 1)))
+    lam = lam.clamp_min(torch.finfo(lam.dtype).tiny)
+    loss = -0.5 * float(torch.log(lam).sum())
+    if loss <= max_loss:
+        return Sigma_new
+    t = max_loss / loss
+    LV = L @ V
+    out = (LV * lam**t) @ LV.transpose(0, 1)
+    return 0.5 * (out + out.transpose(0, 1))
 
 
 def _check_finite(name: str, tensor: Tensor) -> None:
@@ -181,6 +260,8 @@ class LinearGaussianPolicy:
         weights: Tensor,
         ridge: float = 1e-8,
         min_variance: float | None = None,
+        covariance: str = "ml",
+        max_entropy_loss: float = 1.0,
     ) -> LinearGaussianPolicy:
         """Weighted maximum-likelihood fit of a, A, Sigma in place; returns ``self``.
 
@@ -190,9 +271,13 @@ class LinearGaussianPolicy:
             weights: (N,) non-negative, not all zero (normalised internally).
             ridge: relative ridge on A (see module docstring), >= 0.
             min_variance: eigenvalue floor for Sigma; ``None`` uses ``self.min_variance``.
+            covariance: ``"ml"``, ``"old_mean"`` or ``"entropy"`` (module docstring).
+            max_entropy_loss: nats per fit, for ``covariance="entropy"`` (>= 0).
         """
         N = check_samples(contexts, omegas, weights, self.context_dim, self.omega_dim, "weights")
         check_positive("ridge", ridge, allow_zero=True)
+        check_covariance_fit(covariance)
+        check_positive("max_entropy_loss", max_entropy_loss, allow_zero=True)
         floor = self.min_variance if min_variance is None else float(min_variance)
         check_positive("min_variance", floor, allow_zero=True)
         s, om, w = (
@@ -204,27 +289,32 @@ class LinearGaussianPolicy:
             raise ConfigError("weights must be non-negative with a positive sum")
         w = w / w.sum()
 
-        s_bar, om_bar = w @ s, w @ om
-        sc, oc = s - s_bar, om - om_bar
-        scatter = (sc * w[:, None]).transpose(0, 1) @ sc  # (C, C)
-        cross = (oc * w[:, None]).transpose(0, 1) @ sc  # (W, C)
-        if self.context_dim > 0:
-            spread = s.var(dim=0, unbiased=False) if N > 1 else torch.zeros_like(s_bar)
-            scatter = scatter + torch.diag(ridge * spread)
-            # directions whose weighted spread is at round-off level (std < 1e-10 |s|) get A = 0
-            atol = 1e-20 * float((s**2).max()) + torch.finfo(s.dtype).tiny
-            A = cross @ torch.linalg.pinv(scatter, hermitian=True, atol=atol, rtol=1e-12)
+        a, A = weighted_linear_fit(s, om, w, ridge)
+        if covariance == "old_mean":
+            d = om - self.mean(s)
+            Sigma = (d * w[:, None]).transpose(0, 1) @ d
+            # unbiased weighted covariance; with all weight on one sample (N_eff = 1) there is
+            # no spread to estimate and the floor below takes over
+            Sigma = Sigma / max(1.0 - float((w**2).sum()), 1.0 / max(N, 1))
         else:
-            A = cross
-        a = om_bar - A @ s_bar
-        resid = om - a - s @ A.transpose(0, 1)
-        Sigma = (resid * w[:, None]).transpose(0, 1) @ resid
+            resid = om - a - s @ A.transpose(0, 1)
+            Sigma = (resid * w[:, None]).transpose(0, 1) @ resid
         Sigma = 0.5 * (Sigma + Sigma.transpose(0, 1))
+        if covariance == "entropy":
+            Sigma = entropy_bounded(self.Sigma, Sigma, float(max_entropy_loss))
         evals, evecs = torch.linalg.eigh(Sigma)
         lo = max(floor, _REL_EIG_FLOOR * float(evals.max().clamp_min(0.0)))
         lo = max(lo, torch.finfo(evals.dtype).tiny)
         Sigma = (evecs * evals.clamp_min(lo)) @ evecs.transpose(0, 1)
         self._set(a, A, 0.5 * (Sigma + Sigma.transpose(0, 1)))
+        return self
+
+    def assign(self, a: Tensor, A: Tensor, Sigma: Tensor) -> LinearGaussianPolicy:
+        """Set the parameters (checked as in the constructor); returns ``self``.
+
+        For learners that compute the new policy themselves (e.g. contextual CMA-ES).
+        """
+        self._set(a, A, Sigma)
         return self
 
     # ------------------------------------------------------------------ state

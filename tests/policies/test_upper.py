@@ -185,3 +185,102 @@ def test_method_shape_errors_name_the_argument():
         pol.fit(torch.zeros(4, 2, dtype=DT), torch.zeros(4, 3, dtype=DT), torch.ones(5, dtype=DT))
     with pytest.raises(ConfigError, match="weights"):
         pol.fit(torch.zeros(4, 2, dtype=DT), torch.zeros(4, 3, dtype=DT), -torch.ones(4, dtype=DT))
+
+
+# ---------------------------------------------------------------- covariance fits (issue #9)
+def _spd(W: int, seed: int, scale: float = 1.0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    B = rng.normal(size=(W, W))
+    return scale * (B @ B.T + 0.3 * np.eye(W))
+
+
+def test_old_mean_covariance_matches_numpy_formula():
+    s, om, w = weighted_data(N=40)
+    pol = random_policy()
+    mu_old = pol.a.numpy() + s @ pol.A.numpy().T
+    pol.fit(
+        torch.tensor(s),
+        torch.tensor(om),
+        torch.tensor(3.0 * w),  # unnormalised on purpose
+        ridge=0.0,
+        min_variance=0.0,
+        covariance="old_mean",
+    )
+    d = om - mu_old
+    expected = np.einsum("n,ni,nj->ij", w, d, d) / (1.0 - np.sum(w**2))
+    np.testing.assert_allclose(pol.Sigma.numpy(), expected, rtol=1e-10, atol=1e-12)
+    # the mean is the same weighted least squares as the textbook fit
+    ref = random_policy().fit(torch.tensor(s), torch.tensor(om), torch.tensor(w), ridge=0.0)
+    torch.testing.assert_close(pol.a, ref.a)
+    torch.testing.assert_close(pol.A, ref.A)
+
+
+def test_old_mean_covariance_keeps_the_mean_step():
+    """Samples shifted away from the old mean: the old-mean fit's Sigma contains the step."""
+    rng = np.random.default_rng(3)
+    N, W = 400, 2
+    om = rng.normal(size=(N, W)) * 0.1 + np.array([2.0, 0.0])
+    s = np.zeros((N, 0))
+    pol = LinearGaussianPolicy.isotropic(torch.zeros(W, dtype=DT), 1.0, 0)
+    w = torch.full((N,), 1.0 / N, dtype=DT)
+    ml = pol.copy().fit(torch.tensor(s), torch.tensor(om), w, covariance="ml")
+    old = pol.copy().fit(torch.tensor(s), torch.tensor(om), w, covariance="old_mean")
+    assert float(ml.Sigma[0, 0]) < 0.02  # ~0.01: the residual spread only
+    assert float(old.Sigma[0, 0]) > 3.9  # ~4.01: the squared step along the progress direction
+
+
+def _geodesic_reference(S0: np.ndarray, S1: np.ndarray, t: float) -> np.ndarray:
+    from scipy.linalg import fractional_matrix_power, sqrtm
+
+    R = np.real(sqrtm(S0))
+    Ri = np.linalg.inv(R)
+    return R @ np.real(fractional_matrix_power(Ri @ S1 @ Ri, t)) @ R
+
+
+def test_entropy_bound_is_the_spd_geodesic_with_the_exact_loss():
+    from gpreps.policies.upper import entropy_bounded
+
+    S0, S1 = _spd(4, 0), _spd(4, 1, scale=0.01)
+    loss = 0.5 * (np.linalg.slogdet(S0)[1] - np.linalg.slogdet(S1)[1])
+    assert loss > 3.0
+    out = entropy_bounded(torch.tensor(S0), torch.tensor(S1), 1.0).numpy()
+    assert 0.5 * (np.linalg.slogdet(S0)[1] - np.linalg.slogdet(out)[1]) == pytest.approx(1.0)
+    np.testing.assert_allclose(out, _geodesic_reference(S0, S1, 1.0 / loss), rtol=1e-8)
+    # within the bound: unchanged
+    same = entropy_bounded(torch.tensor(S0), torch.tensor(S1), loss + 0.1).numpy()
+    np.testing.assert_allclose(same, S1, rtol=1e-12)
+
+
+def test_entropy_fit_bounds_the_loss_per_update():
+    s, om, w = weighted_data(N=60)
+    pol = random_policy()
+    h0 = float(pol.entropy(torch.zeros(1, 2))[0])
+    ml = pol.copy().fit(torch.tensor(s), torch.tensor(om), torch.tensor(w), covariance="ml")
+    ent = pol.copy().fit(
+        torch.tensor(s),
+        torch.tensor(om),
+        torch.tensor(w),
+        covariance="entropy",
+        max_entropy_loss=0.5,
+    )
+    h_ml = float(ml.entropy(torch.zeros(1, 2))[0])
+    h_ent = float(ent.entropy(torch.zeros(1, 2))[0])
+    assert h0 - h_ml > 0.5  # the textbook fit loses more than the bound
+    assert h0 - h_ent == pytest.approx(0.5, abs=1e-9)
+    torch.testing.assert_close(ent.a, ml.a)  # the mean is the same fit
+
+
+def test_unknown_covariance_fit_is_named():
+    s, om, w = weighted_data(N=10)
+    with pytest.raises(ConfigError, match="covariance='textbook'"):
+        random_policy().fit(
+            torch.tensor(s), torch.tensor(om), torch.tensor(w), covariance="textbook"
+        )
+    with pytest.raises(ConfigError, match="max_entropy_loss"):
+        random_policy().fit(
+            torch.tensor(s),
+            torch.tensor(om),
+            torch.tensor(w),
+            covariance="entropy",
+            max_entropy_loss=-1.0,
+        )

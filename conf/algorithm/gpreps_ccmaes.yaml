@@ -1,0 +1,16 @@
+# GPREPS with contextual CMA-ES (gpreps/ccmaes.py) as the upper-level learner on the M model
+# samples, drawn fresh from the current policy every update, instead of REPS; the rest as gpreps.yaml.
+learner:
+  _target_: gpreps.ccmaes.ContextualCMAES
+  mu_fraction: 0.5
+  baseline_degree: 2
+source:
+  _target_: gpreps.sampler.ModelRollouts
+  graph: ${model}          # conf/model/<task>.yaml
+  samples: 500             # M
+  trajectories: 20         # L
+  dtype: float32
+  device: cpu
+initial_episodes: 10
+episodes_per_update: 1
+max_episodes: 40       # default budget of real episodes (trainer.max_episodes)
