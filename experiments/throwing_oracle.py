@@ -24,7 +24,8 @@ Two phases:
 2. CMA-ES on the true simulator (``task.simulate``, ``--generations``), started from the best
    throw per target. The reported numbers are the simulator's.
 
-Objective (minimised, Deb's feasibility rule): a throw whose CoP stays inside the foot shrunk by
+Objective (minimised, Deb's feasibility rule): a throw whose balance point (the task's
+``balance`` measure on the simulator; the CoP in phase 1's model) stays inside the foot shrunk by
 ``--margin`` m at each end (and, in phase 1, whose torques stay inside the limits) is feasible
 and scores ``-reward``; every infeasible throw ranks below every feasible one, by its summed
 margin violation (m per step). The margin keeps the optimum strictly inside the foot: the task's
@@ -99,8 +100,8 @@ class Surrogate:
         u = task.chain.inverse_dynamics(q[:, :-1], qd[:, :-1], qdd[:, :-1])
         lim = task.torque_limit.to(u)
         release = task.release_step(omegas)
-        b = torch.arange(len(omegas))
-        b0 = task.hand_state(q[b, release], qd[b, release])
+        x_rel = task.state_at(torch.cat([q, qd], -1), release)  # the state at exactly t_r
+        b0 = task.hand_state(x_rel[:, :4], x_rel[:, 4:])
         outcome = {
             "q": q,
             "qd": qd,
@@ -166,9 +167,10 @@ def slsqp_seed(surrogate, target, z0, scale, omega0, a):
 
 
 def margin_violation(task, outcome, margin: float) -> torch.Tensor:
-    """``sum_t`` distance (m) of the CoP outside ``[-heel + margin, toe - margin]``: ``(B,)``."""
-    cop = task.centre_of_pressure(outcome).clamp(-10.0, 10.0)
-    out = torch.relu(cop - (task.toe - margin)) + torch.relu((-task.heel + margin) - cop)
+    """``sum_t`` distance (m) of the task's balance point (``task.balance``: CoM, capture point
+    or CoP) outside ``[-heel + margin, toe - margin]``: ``(B,)``."""
+    x = task.balance_point(outcome).clamp(-10.0, 10.0)
+    out = torch.relu(x - (task.toe - margin)) + torch.relu((-task.heel + margin) - x)
     return out.sum(-1)
 
 

@@ -133,7 +133,7 @@ def evaluate_run(run_dir: str | Path, contexts: torch.Tensor, seed: int = 0) -> 
     outcome = task.simulate(contexts, omegas, derive_generator(seed, "gpreps-eval"))
     reward = task.reward(outcome, contexts)
     error = task.error(outcome, contexts)
-    flags = task.flags(outcome, contexts)
+    flags = {**task.flags(outcome, contexts), **task.metrics(outcome, contexts)}
     rows = []
     for i in range(contexts.shape[0]):
         row = {n: float(contexts[i, j]) for j, n in enumerate(task.context_names)}

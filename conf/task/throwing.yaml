@@ -20,12 +20,14 @@ liftoff_cop: 1.0                 # m beyond the toe counted where the foot would
 drag: 0.01                       # 1/m, quadratic air drag
 flight_time: 3.0                 # s
 ball_dt: 0.05                    # s between recorded ball states
+balance: com                     # f_c: com (CoM outside the foot; default, a state-only f_c(x_t) as the paper's) | capture_point | cop
 fall_penalty: 100.0              # c1
 energy_cost: 0.004               # c2 (H = diag(1 / torque_limit^2))
 demo_windup_amplitude: [0.0, 0.0, 0.0, 1.0]
-demo_swing_amplitude: [0.0, 0.0, 0.0, 1.0]
+demo_swing_amplitude: [0.0, 0.0, 0.4, 1.0]   # ankle, knee, hip, shoulder (rad): arm swing + a forward lean of the hip
 demo_windup: [0.2, 1.0]          # s
 demo_swing: [0.7, 1.5]           # s
 demo_release: 0.8                # s
-initial_weight_std: 0.02         # rad: max change a weight's std makes to its joint's desired angle (0.1 makes every throw collapse)
-initial_release_std: 0.05        # s
+# exploration: the max change (rad) a weight's std makes to its joint's desired angle, per joint
+initial_weight_std: [0.005, 0.005, 0.005, 0.15]   # ankle, knee, hip, shoulder
+initial_release_std: 0.07        # s

@@ -8,7 +8,7 @@ must override:
     ``error(outcome, contexts)``;
 may override:
     ``execute`` (one real episode; default: ``simulate`` with a batch of one),
-    ``flags`` (task flags such as ``fell``), ``sample_contexts`` (default: uniform in the box),
+    ``flags`` (task flags such as ``fell``), ``metrics`` (further per-episode numbers), ``sample_contexts`` (default: uniform in the box),
     ``eval_contexts`` (default: a grid over the box), ``model_graph`` (the decomposed forward
     model GPREPS learns), ``outcome_depends_on_context`` (False allows REPS + extra context).
 
@@ -150,6 +150,11 @@ class Task(ABC):
 
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """Task flags (e.g. ``{"fell": (B...,)}`` in {0, 1}); default none."""
+        return {}
+
+    def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Further per-episode numbers to report (``{name: (B...,)}``; the Trainer logs the
+        mean over the evaluation contexts as ``eval_<name>``); default none."""
         return {}
 
     def figure(self, policy):

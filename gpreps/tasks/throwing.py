@@ -10,38 +10,54 @@ flies with gravity and quadratic drag for ``flight_time`` s, recorded every ``ba
 omega (41): the DMP shape weights (joint-major, 4 x 10) and t_r. Context s = target (x, y).
 
 Reward (paper):  r = -min_t ||b_t - s|| - c1 sum_t f_c(x_t) - c2 sum_t u_t^T H u_t
-with f_c the squared distance of the centre of pressure (CoP) outside the foot [-heel, toe]
-(``fall_penalty`` = c1; where the ground reaction's vertical force is <= 0 the foot lifts off
-and f_c counts as ``liftoff_cop`` m outside), and H = diag(1 / torque_limit^2)
-(``energy_cost`` = c2). The CoP is computed by the known rigid-body model from the recorded
-(q, qd) trajectory (accelerations as finite differences over ``control_dt``), so the reward is
-the same function of real and of predicted trajectories. The outcome does not depend on the
-context (the throw does not know the target).
+with H = diag(1 / torque_limit^2) (``energy_cost`` = c2) and f_c the squared distance (m) of a
+balance point outside the foot [-heel, toe] (``fall_penalty`` = c1), chosen by ``balance``:
+
+* ``com`` (default): the whole-body centre of mass. The paper writes the balance term as
+  f_c(x_t), a function of the robot's *state*; the CoM is one (the CoP is not: it needs the
+  accelerations). It is also the measure under which the task is learnable as the paper
+  reports: with the CoP term a throw that reaches the far targets pushes the CoP 4 - 48 penalty
+  units past the foot (fast arm swings unload the foot), more than any distance gain, so REPS
+  learns to throw short and gently (issue #10's study: 8.2 m mean error after 6,000 model-free
+  throws with the CoP, 1.0 m with the CoM term, per-joint exploration as below).
+* ``capture_point``: x_com + xd_com / sqrt(g / y_com) (linear inverted pendulum), state-only
+  too, stricter than the CoM for fast motions.
+* ``cop``: the centre of pressure from the recorded (q, qd) (accelerations as finite
+  differences over ``control_dt``; where the vertical ground force is <= 0 the foot lifts off and
+  the CoP counts as ``liftoff_cop`` m beyond the toe): the strictest, a flat foot that must not
+  tip (the calibration before issue #10).
+
+Whatever the measure, `flags` reports ``fell`` (the chosen measure left the foot) and
+``cop_fell`` (the CoP did), and `metrics` the largest excess of both (m), so the stricter
+measure is never hidden. All measures are functions of the recorded (q, qd) trajectory only,
+so the reward is the same function of real and of predicted trajectories. The outcome does not
+depend on the context (the throw does not know the target).
+
+Release: the ball leaves the hand at exactly t_r: the joint state at t_r is interpolated
+linearly within its control step (`state_at`), so the landing, and the reward, are continuous
+in t_r (rounded to the 20 ms step, one step moved the landing 0.1 - 1 m near the
+demonstration). The release GP learns from that interpolated state.
 
 Forward models (paper): robot dynamics (q, qd, u)_t -> (q, qd)_{t+1}; release
 (q, qd)(t_r) -> ball state b_0 = (x, y, vx, vy); ball flight b_k -> b_{k+1}. The controller
 (a known function) is in the loop of every predicted step.
 
-Initial policy: the DMP imitates a hand-made overhand throw of the arm alone (``demo_*``: a
-backward wind-up bump and a forward swing bump of the shoulder, released at 0.8 s) that lands
-the ball about 5.6 m away and loses balance (the CoP leaves the foot, -0.73 .. 0.64 m), so early
-rewards are bad (paper; about -430 on every target). Its exploration (:meth:`initial_policy`) is
-per entry: a weight's std moves its joint's desired angle by at most ``initial_weight_std`` rad
-(the late basis functions act through a small phase, so their weights need ~100x larger steps
-for the same motion, see :meth:`weight_response`); the release time's is
-``initial_release_std`` s. The default 0.02 rad keeps the exploratory throws near the
-demonstration: at 0.1 rad the summed perturbations of the 40 weights saturate the ankle on 84%
-of the steps and every throw collapses (the chain swings around the ankle, tracking errors of
-~3.5 rad), which teaches a forward model nothing; at 0.02 rad the worst tracking error of a
-throw is 0.05 - 0.5 rad (median over throws, per joint) and the dynamics GP's one-step error
-is 0.3 - 8% of the state change's variance after 10 throws
-(``experiments/throwing_diagnostics.py``), and model-free REPS learns faster too (eval reward
--81 vs -108 after 1000 episodes, ``gpreps-train task=throwing algorithm=reps
-trainer.max_episodes=1000 trainer.eval_every=5 task.initial_weight_std=0.02`` vs ``=0.1``).
+Initial policy: the DMP imitates a hand-made overhand throw (``demo_*``: a backward wind-up bump
+and a forward swing bump of the shoulder, with a forward lean of the hip during the swing,
+released at 0.8 s). It lands about 5.3 m away and loses its balance under every measure (the
+CoM reaches 0.55 m, the toe is at 0.2 m; the CoP leaves the foot), so early rewards are bad
+(about -150 on every target with the CoM term), as in the paper. Exploration
+(:meth:`initial_policy`) is per joint: a weight's std moves its joint's desired angle by at most
+``initial_weight_std`` rad (one value per joint: ankle, knee, hip, shoulder; the late basis
+functions act through a small phase, so their weights need ~100x larger steps for the same
+motion, see :meth:`weight_response`); the release time's is ``initial_release_std`` s. The
+defaults (legs 0.005, shoulder 0.15 rad, release 0.07 s) put the exploration where it moves the
+landing: an isotropic 0.02 rad put 30 of the 41 dimensions into the legs, where it mostly adds
+balance noise, and at 0.1 rad in every joint the summed perturbations saturate the ankle on 84%
+of the steps and every throw collapses (``experiments/throwing_diagnostics.py``).
 
-Reward constants. c1 = ``fall_penalty`` = 100: a short fall (the CoP 0.1 m outside the foot for
-0.2 s) costs 10, one control step of lift-off 100, both more than missing by 5 m; the initial
-policy pays ~430. H = diag(1 / torque_limit^2), so a step at every torque limit costs 4;
+Reward constants. c1 = ``fall_penalty`` = 100: a short fall (the balance point 0.1 m outside the
+foot for 0.2 s) costs 10, more than missing by 5 m; the initial policy pays ~150 (CoM). H = diag(1 / torque_limit^2), so a step at every torque limit costs 4;
 c2 = ``energy_cost`` = 0.004: the balanced, accurate throws of the oracle use sum u^T H u
 of about 20 - 60, i.e. an energy term of 0.1 - 0.25 (the distance term of a throw that misses by
 1 m is 1).
@@ -76,6 +92,10 @@ from gpreps.policies.dmp import DMP, DMPParameters
 from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.sim.planar_chain import PlanarChain
 from gpreps.tasks.base import Outcome, Task, before_landing, min_distance_to_path
+
+
+BALANCE_MEASURES = ("com", "capture_point", "cop")
+"""Balance measures of the f_c term (``balance`` in the task YAML; module docstring)."""
 
 
 def _bump(t: torch.Tensor, start: float, end: float) -> torch.Tensor:
@@ -125,12 +145,13 @@ class ThrowingTask(Task):
         fall_penalty: float = 100.0,
         energy_cost: float = 0.004,
         demo_windup_amplitude: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
-        demo_swing_amplitude: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
+        demo_swing_amplitude: Sequence[float] = (0.0, 0.0, 0.4, 1.0),
         demo_windup: Sequence[float] = (0.2, 1.0),
         demo_swing: Sequence[float] = (0.7, 1.5),
         demo_release: float = 0.8,
-        initial_weight_std: float = 0.02,
-        initial_release_std: float = 0.05,
+        initial_weight_std: float | Sequence[float] = (0.005, 0.005, 0.005, 0.15),
+        initial_release_std: float = 0.07,
+        balance: str = "com",
     ) -> None:
         super().__init__(context_names, context_low, context_high, eval_grid)
         if len(lengths) != 4 or len(masses) != 4:
@@ -159,8 +180,23 @@ class ThrowingTask(Task):
             swing=list(demo_swing),
             release=float(demo_release),
         )
-        self.initial_weight_std = float(initial_weight_std)
+        std = (
+            [float(v) for v in initial_weight_std]
+            if isinstance(initial_weight_std, Sequence)
+            else [float(initial_weight_std)] * 4
+        )
+        if len(std) != 4 or not all(v > 0 and math.isfinite(v) for v in std):
+            raise ConfigError(
+                f"initial_weight_std={initial_weight_std!r} must be one value > 0 or four "
+                "(ankle, knee, hip, shoulder)"
+            )
+        if not (initial_release_std > 0):
+            raise ConfigError(f"initial_release_std={initial_release_std!r} must be > 0")
+        self.initial_weight_std = std
         self.initial_release_std = float(initial_release_std)
+        if balance not in BALANCE_MEASURES:
+            raise ConfigError(f"balance={balance!r} is unknown; allowed: {list(BALANCE_MEASURES)}")
+        self.balance = balance
         self.episode_duration = float(duration)
 
     # -- sizes -------------------------------------------------------------------------
@@ -197,11 +233,13 @@ class ThrowingTask(Task):
         y = self.desired(w)[0][..., 0]  # (K, T+1)
         return y.abs().max(-1).values
 
-    def omega_scale(self, weight_rad: float, release_s: float) -> torch.Tensor:
+    def omega_scale(self, weight_rad: float | Sequence[float], release_s: float) -> torch.Tensor:
         """``(W,)`` a per-entry scale of omega: each weight's moves its joint's desired
-        trajectory by at most ``weight_rad`` rad; the release time's is ``release_s``."""
+        trajectory by at most ``weight_rad`` rad (one value, or one per joint: ankle, knee,
+        hip, shoulder); the release time's is ``release_s``."""
         n = self.dmp.n_dims
-        w = (weight_rad / self.weight_response()).repeat(n)
+        rad = torch.as_tensor(weight_rad, dtype=torch.float64).reshape(-1).expand(n)
+        w = (rad[:, None] / self.weight_response()[None, :]).reshape(-1)  # joint-major
         return torch.cat([w, torch.tensor([release_s], dtype=torch.float64)])
 
     def initial_policy(self) -> LinearGaussianPolicy:
@@ -213,9 +251,23 @@ class ThrowingTask(Task):
 
     # -- the system --------------------------------------------------------------------
     def release_step(self, omegas: torch.Tensor) -> torch.Tensor:
-        """Control step of the release ``(B...,)`` (t_r clipped to the movement)."""
+        """The release as a continuous control-step index ``(B...,)``: t_r / control_dt,
+        clipped to [1, T]. The ball leaves the hand at exactly t_r (`state_at`)."""
         t_r = self.params.from_omega(omegas)["release_time"]
-        return (t_r / self.control_dt).round().clamp(1, self.steps).long()
+        return (t_r / self.control_dt).clamp(1, self.steps)
+
+    @staticmethod
+    def state_at(x: torch.Tensor, step: torch.Tensor) -> torch.Tensor:
+        """A state trajectory ``x (B..., T+1, D)`` at the continuous step ``(B...,)``: linear
+        between the control steps floor(step) and floor(step) + 1, so the release state (and
+        the reward) is continuous in t_r."""
+        T = x.shape[-2] - 1
+        k = step.floor().clamp(0, T).long()
+        frac = (step - k.to(step.dtype)).clamp(0, 1).to(x.dtype)[..., None]
+        k1 = (k + 1).clamp_max(T)
+        idx = k[..., None, None].expand(*k.shape, 1, x.shape[-1])
+        idx1 = k1[..., None, None].expand(*k.shape, 1, x.shape[-1])
+        return (1 - frac) * x.gather(-2, idx)[..., 0, :] + frac * x.gather(-2, idx1)[..., 0, :]
 
     def desired(self, omegas: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """DMP desired positions, velocities, accelerations ``(B..., T+1, 4)`` from upright."""
@@ -264,7 +316,6 @@ class ThrowingTask(Task):
         release = self.release_step(omegas)
         q = torch.zeros(*omegas.shape[:-1], 4, dtype=omegas.dtype)
         qd = torch.zeros_like(q)
-        b0 = torch.zeros(*omegas.shape[:-1], 4, dtype=omegas.dtype)
         qs, qds, us = [q], [qd], []
         for t in range(self.steps):
             u = self.control(q, qd, q_des[..., t, :], qd_des[..., t, :], qdd_des[..., t, :])
@@ -272,10 +323,12 @@ class ThrowingTask(Task):
             qs.append(q)
             qds.append(qd)
             us.append(u)
-            b0 = torch.where((release == t + 1)[..., None], self.hand_state(q, qd), b0)
+        x = torch.cat([torch.stack(qs, -2), torch.stack(qds, -2)], -1)
+        x_rel = self.state_at(x, release)
+        b0 = self.hand_state(x_rel[..., :4], x_rel[..., 4:])
         return {
-            "q": torch.stack(qs, -2),
-            "qd": torch.stack(qds, -2),
+            "q": x[..., :4],
+            "qd": x[..., 4:],
             "u": torch.stack(us, -2),
             "ball": self.ball_flight(b0),
             "release": release.to(omegas.dtype),
@@ -291,11 +344,49 @@ class ThrowingTask(Task):
         cop = tau / fy.clamp_min(1e-6)
         return torch.where(fy > 0, cop, torch.full_like(cop, self.toe + self.liftoff_cop))
 
+    def centre_of_mass_x(self, outcome: Outcome) -> torch.Tensor:
+        """Whole-body CoM x relative to the ankle ``(B..., T)`` (states 1 .. T)."""
+        return self.chain.centre_of_mass(outcome["q"][..., 1:, :])[..., 0]
+
+    def capture_point(self, outcome: Outcome) -> torch.Tensor:
+        """Capture point x ``(B..., T)``: x_com + xd_com / sqrt(g / y_com), the linear inverted
+        pendulum's point where the CoM would come to rest (states 1 .. T)."""
+        q, qd = outcome["q"][..., 1:, :], outcome["qd"][..., 1:, :]
+        m = self.chain.masses.to(dtype=q.dtype, device=q.device)
+        com = self.chain.centre_of_mass(q)
+        v = torch.einsum("i,...ia->...a", m, self.chain.com_velocities(q, qd)) / m.sum()
+        omega0 = torch.sqrt(self.gravity / com[..., 1].clamp_min(0.05))
+        return com[..., 0] + v[..., 0] / omega0
+
+    def _outside_foot(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.relu(x - self.toe) + torch.relu(-self.heel - x)
+
+    def cop_excess(self, outcome: Outcome) -> torch.Tensor:
+        """Distance (m) of the CoP outside [-heel, toe] per step ``(B..., T)`` (lift-off:
+        ``liftoff_cop``), whatever the task's ``balance``."""
+        return self.balance_excess(outcome, "cop")
+
+    def balance_point(self, outcome: Outcome, measure: str | None = None) -> torch.Tensor:
+        """x (m, from the ankle) per step ``(B..., T)`` of the point that ``measure`` (default:
+        the task's ``balance``) keeps over the foot: the CoP (``liftoff_cop`` beyond the toe
+        at lift-off), the CoM, or the capture point."""
+        measure = self.balance if measure is None else measure
+        if measure == "cop":
+            return self.centre_of_pressure(outcome)
+        if measure == "com":
+            return self.centre_of_mass_x(outcome)
+        if measure == "capture_point":
+            return self.capture_point(outcome)
+        raise ConfigError(f"balance={measure!r} is unknown; allowed: {list(BALANCE_MEASURES)}")
+
+    def balance_excess(self, outcome: Outcome, measure: str | None = None) -> torch.Tensor:
+        """Distance (m) of the `balance_point` outside the foot [-heel, toe] per step
+        ``(B..., T)``, at most ``liftoff_cop``."""
+        return self._outside_foot(self.balance_point(outcome, measure)).clamp_max(self.liftoff_cop)
+
     def balance_violation(self, outcome: Outcome) -> torch.Tensor:
-        """f_c per step ``(B..., T)``: squared distance of the CoP outside [-heel, toe]."""
-        cop = self.centre_of_pressure(outcome)
-        out = torch.relu(cop - self.toe) + torch.relu(-self.heel - cop)
-        return out.clamp_max(self.liftoff_cop) ** 2
+        """f_c per step ``(B..., T)``: the squared `balance_excess` of the task's measure."""
+        return self.balance_excess(outcome) ** 2
 
     def energy(self, outcome: Outcome) -> torch.Tensor:
         """sum_t u_t^T H u_t with H = diag(1 / torque_limit^2): ``(B...,)``."""
@@ -315,8 +406,20 @@ class ThrowingTask(Task):
         )
 
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``fell``: the task's balance measure left the foot at some step; ``cop_fell``: the
+        centre of pressure did (the strictest measure, reported whatever ``balance`` is)."""
+        dtype = outcome["q"].dtype
         fell = (self.balance_violation(outcome) > 0).any(-1)
-        return {"fell": fell.to(outcome["q"].dtype)}
+        cop_fell = (self.cop_excess(outcome) > 0).any(-1)
+        return {"fell": fell.to(dtype), "cop_fell": cop_fell.to(dtype)}
+
+    def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``cop_excess``: the largest CoP distance outside the foot (m) of each throw;
+        ``balance_excess``: the same for the task's balance measure."""
+        return {
+            "cop_excess": self.cop_excess(outcome).amax(-1),
+            "balance_excess": self.balance_excess(outcome).amax(-1),
+        }
 
     # -- forward models (GPREPS) -------------------------------------------------------
     def node_data(self, name: str, episodes) -> tuple[torch.Tensor, torch.Tensor]:
@@ -327,9 +430,8 @@ class ThrowingTask(Task):
         if name == "dynamics":
             X = torch.cat([x[:, :-1], out["u"]], -1)
             return X.reshape(-1, 12), x[:, 1:].reshape(-1, 8)
-        if name == "release":
-            idx = out["release"].long()
-            return x[torch.arange(len(episodes)), idx], out["ball"][:, 0]
+        if name == "release":  # the state at the true t_r (interpolated within the step)
+            return self.state_at(x, out["release"]), out["ball"][:, 0]
         if name == "flight":
             ball = out["ball"]
             keep = before_landing(ball[..., 1])  # the flight until (just past) the landing
@@ -343,12 +445,11 @@ class ThrowingTask(Task):
         o = {"dtype": omegas.dtype, "device": omegas.device}
         des = [d.to(**o)[:, None] for d in self.desired(omegas.to(torch.float64))]
         q_des, qd_des, qdd_des = des  # (M, 1, T+1, 4)
-        release = self.release_step(omegas)[:, None].expand(M, L)
+        release = self.release_step(omegas)[:, None].expand(M, L).to(omegas.dtype)
         noise = torch.randn(self.steps + self.ball_steps + 1, M, L, 8, generator=generator)
         noise = noise.to(**o)
         q = torch.zeros(M, L, 4, **o)
         qd = torch.zeros_like(q)
-        x_rel = torch.zeros(M, L, 8, **o)
         qs, qds, us = [q], [qd], []
         dyn = graph["dynamics"]
         for t in range(self.steps):
@@ -358,7 +459,7 @@ class ThrowingTask(Task):
             qs.append(q)
             qds.append(qd)
             us.append(u)
-            x_rel = torch.where((release == t + 1)[..., None], x, x_rel)
+        x_rel = self.state_at(torch.cat([torch.stack(qs, -2), torch.stack(qds, -2)], -1), release)
         b = graph["release"].sample(x_rel, noise[self.steps, ..., :4])
         path = [b]
         flight = graph["flight"]

@@ -205,3 +205,86 @@ def test_gpreps_smoke_run_on_throwing(tmp_path):
     rows = list(csv.DictReader(open(tmp_path / "o.csv")))
     assert [r["target_x"] for r in rows] == ["6.0", "14.5"]
     assert all(r["fell"] in ("0.0", "1.0") and float(r["error"]) >= 0 for r in rows)
+
+
+# ------------------------------------------------ recalibration (issue #10)
+def test_state_at_interpolates_within_the_control_step(task):
+    x = torch.arange(12, dtype=torch.float64).reshape(1, 6, 2) ** 2  # (1, T+1 = 6, 2)
+    step = torch.tensor([2.25], dtype=torch.float64)
+    expected = 0.75 * x[0, 2] + 0.25 * x[0, 3]
+    torch.testing.assert_close(task.state_at(x, step)[0], expected)
+    torch.testing.assert_close(task.state_at(x, torch.tensor([5.0]).double())[0], x[0, 5])
+
+
+def test_landing_is_continuous_in_the_release_time(task):
+    """1 ms apart, the landing moves by about the same few centimetres each time (rounding t_r
+    to the 20 ms control step moved it 0 m nineteen times and ~1 m once); the release state
+    is the interpolated one."""
+    om = task.initial_omega().expand(9, -1).clone()
+    om[:, -1] = 0.80 + 0.001 * torch.arange(9, dtype=torch.float64)  # 0.800 .. 0.808 s
+    out = task.simulate(torch.zeros(9, 2, dtype=torch.float64), om)
+    x = landing_x(out["ball"])
+    assert bool(torch.isfinite(x).all())
+    steps = (x[1:] - x[:-1]).abs()
+    assert float(steps.min()) > 0.01 and float(steps.max()) < 1.5 * float(steps.min()), steps
+    k = 3  # t_r = 0.803 s = step 40.15
+    xs = torch.cat([out["q"][k], out["qd"][k]], -1)
+    x_rel = 0.85 * xs[40] + 0.15 * xs[41]
+    torch.testing.assert_close(out["ball"][k, 0], task.hand_state(x_rel[:4], x_rel[4:]))
+    torch.testing.assert_close(out["release"][k], torch.tensor(40.15).double())
+
+
+def test_balance_measures_of_a_static_lean(task):
+    """Held still, CoM = capture point = CoP (zero velocity, zero acceleration)."""
+    pose = torch.tensor([-0.3, 0.0, 0.0, 0.0], dtype=torch.float64)
+    out = static_outcome(task, pose)
+    x_com = math.sin(0.3) * (17.5 * 0.25 + 17.5 * 0.75 + 26.5 * 1.5 + 8.5 * 2.5) / 70.0
+    for measure in ("com", "capture_point", "cop"):
+        exc = task.balance_excess(out, measure)
+        torch.testing.assert_close(exc, torch.full_like(exc, x_com - task.toe))
+    with pytest.raises(Exception, match="balance='zmp'"):
+        ThrowingTask(balance="zmp")
+
+
+def test_capture_point_of_a_moving_com(task):
+    """Upright chain moving: capture point = x_com + xd_com / sqrt(g / y_com)."""
+    q = torch.zeros(task.steps + 1, 4, dtype=torch.float64)
+    qd = torch.zeros_like(q)
+    qd[:, 0] = -0.5  # ankle rotating forward
+    out = {"q": q, "qd": qd}
+    m = torch.tensor([17.5, 17.5, 26.5, 8.5], dtype=torch.float64)
+    h = torch.tensor([0.25, 0.75, 1.5, 2.5], dtype=torch.float64)
+    y_com = float((m * h).sum() / m.sum())
+    xd_com = 0.5 * y_com  # v = omega x r, all links rotate about the ankle
+    expected = xd_com / math.sqrt(task.gravity / y_com)
+    cp = task.capture_point(out)
+    torch.testing.assert_close(cp, torch.full_like(cp, expected))
+
+
+def test_the_fall_flags_and_metrics_of_the_initial_throw(task, initial_throws):
+    """The arm swing alone unloads the foot (CoP outside), the forward lean moves the CoM out:
+    both flags are set, and the metrics report both excesses."""
+    ctx, omegas, out = initial_throws
+    flags = task.flags(out, ctx)
+    assert float(flags["fell"][0]) == 1.0 and float(flags["cop_fell"][0]) == 1.0
+    met = task.metrics(out, ctx)
+    assert float(met["balance_excess"][0]) > 0.1  # CoM ~0.55 m, toe 0.2 m
+    assert float(met["cop_excess"][0]) > 0.5
+    arm_only = ThrowingTask(demo_swing_amplitude=(0.0, 0.0, 0.0, 1.0))
+    c = ctx[:1]
+    o = arm_only.simulate(c, arm_only.initial_omega()[None])
+    assert float(arm_only.flags(o, c)["fell"][0]) == 0.0  # CoM within +-0.05 m
+    assert float(arm_only.flags(o, c)["cop_fell"][0]) == 1.0
+
+
+def test_per_joint_initial_exploration(task):
+    K = task.dmp.n_weights_per_dim
+    scale = task.omega_scale([0.005, 0.005, 0.005, 0.15], 0.07)
+    ref = task.omega_scale(1.0, 0.07)[:K]
+    torch.testing.assert_close(scale[:K], 0.005 * ref)
+    torch.testing.assert_close(scale[3 * K : 4 * K], 0.15 * ref)
+    assert float(scale[-1]) == 0.07
+    std = task.initial_policy().Sigma.diagonal().sqrt()
+    torch.testing.assert_close(std, scale)
+    with pytest.raises(Exception, match="initial_weight_std"):
+        ThrowingTask(initial_weight_std=[0.1, 0.1])
