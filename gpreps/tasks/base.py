@@ -8,7 +8,8 @@ must override:
     ``error(outcome, contexts)``;
 may override:
     ``execute`` (one real episode; default: ``simulate`` with a batch of one),
-    ``flags`` (task flags such as ``fell``), ``metrics`` (further per-episode numbers), ``sample_contexts`` (default: uniform in the box),
+    ``flags`` (task flags such as ``fell``), ``metrics`` (further per-episode numbers),
+    ``sample_contexts`` (default: uniform in the box),
     ``eval_contexts`` (default: a grid over the box), ``model_graph`` (the decomposed forward
     model GPREPS learns), ``outcome_depends_on_context`` (False allows REPS + extra context).
 

@@ -57,7 +57,8 @@ balance noise, and at 0.1 rad in every joint the summed perturbations saturate t
 of the steps and every throw collapses (``experiments/throwing_diagnostics.py``).
 
 Reward constants. c1 = ``fall_penalty`` = 100: a short fall (the balance point 0.1 m outside the
-foot for 0.2 s) costs 10, more than missing by 5 m; the initial policy pays ~150 (CoM). H = diag(1 / torque_limit^2), so a step at every torque limit costs 4;
+foot for 0.2 s) costs 10, more than missing by 5 m; the initial policy pays ~150 (CoM).
+H = diag(1 / torque_limit^2), so a step at every torque limit costs 4;
 c2 = ``energy_cost`` = 0.004: the balanced, accurate throws of the oracle use sum u^T H u
 of about 20 - 60, i.e. an energy term of 0.1 - 0.25 (the distance term of a throw that misses by
 1 m is 1).
@@ -75,7 +76,7 @@ at standing still. The oracle finds the throws by constrained optimisation on th
 
 Symbols: n = 4 joints, T = ``duration / control_dt`` control steps, Tb = ``flight_time /
 ball_dt`` ball samples; outcome fields ``q, qd: (B..., T+1, 4)``, ``u: (B..., T, 4)``,
-``ball: (B..., Tb+1, 4)``, ``release: (B...,)`` (control step of the release).
+``ball: (B..., Tb+1, 4)``, ``release: (B...,)`` (the continuous control step t_r / control_dt).
 """
 
 from __future__ import annotations
@@ -92,7 +93,6 @@ from gpreps.policies.dmp import DMP, DMPParameters
 from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.sim.planar_chain import PlanarChain
 from gpreps.tasks.base import Outcome, Task, before_landing, min_distance_to_path
-
 
 BALANCE_MEASURES = ("com", "capture_point", "cop")
 """Balance measures of the f_c term (``balance`` in the task YAML; module docstring)."""
