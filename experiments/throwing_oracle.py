@@ -295,7 +295,7 @@ def main(argv=None) -> None:
     )
     ap.add_argument("--popsize", type=int, default=16)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="outputs/throwing_oracle/throwing_oracle.csv")  # not a committed file
+    ap.add_argument("--out", default="outputs/throwing_oracle/throwing_oracle.csv")  # not committed
     ap.add_argument("--targets", default="", help="comma-separated indices into eval_contexts()")
     ap.add_argument("--sigma", type=float, default=1.0, help="phase 1 CMA-ES step size (in z)")
     ap.add_argument("--sim-sigma", type=float, default=0.1, help="phase 2 CMA-ES step size")
