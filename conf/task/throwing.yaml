@@ -24,10 +24,10 @@ balance: com                     # f_c: com (CoM outside the foot; default, a st
 fall_penalty: 100.0              # c1
 energy_cost: 0.004               # c2 (H = diag(1 / torque_limit^2))
 demo_windup_amplitude: [0.0, 0.0, 0.0, 1.0]
-demo_swing_amplitude: [0.0, 0.0, 0.4, 1.0]   # ankle, knee, hip, shoulder (rad): arm swing + a forward lean of the hip
+demo_swing_amplitude: [0.0, 0.0, 0.15, 1.0]  # ankle, knee, hip, shoulder (rad): arm swing + a small forward lean of the hip
 demo_windup: [0.2, 1.0]          # s
 demo_swing: [0.7, 1.5]           # s
 demo_release: 0.8                # s
 # exploration: the max change (rad) a weight's std makes to its joint's desired angle, per joint
-initial_weight_std: [0.005, 0.005, 0.005, 0.15]   # ankle, knee, hip, shoulder
+initial_weight_std: [0.005, 0.005, 0.02, 0.15]    # ankle, knee, hip, shoulder
 initial_release_std: 0.07        # s

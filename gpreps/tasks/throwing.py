@@ -44,20 +44,24 @@ Forward models (paper): robot dynamics (q, qd, u)_t -> (q, qd)_{t+1}; release
 
 Initial policy: the DMP imitates a hand-made overhand throw (``demo_*``: a backward wind-up bump
 and a forward swing bump of the shoulder, with a forward lean of the hip during the swing,
-released at 0.8 s). It lands about 5.3 m away and loses its balance under every measure (the
-CoM reaches 0.55 m, the toe is at 0.2 m; the CoP leaves the foot), so early rewards are bad
-(about -150 on every target with the CoM term), as in the paper. Exploration
+released at 0.8 s). It lands about 6.1 m away and loses its balance under every measure (the
+CoM passes the toe by up to 0.10 m for 0.44 s, a penalty of 10, twice a 5 m miss; the CoP
+leaves the foot), so early rewards are bad, as in the paper. The lean is small on purpose:
+with 0.4 rad (CoM 0.35 m past the toe) model-free REPS and GPREPS could not undo it within
+2000 / 30 throws (the hip's exploration is small), and the CoM excess is steep in the lean
+(0.10 rad: 0.002 m, 0.15: 0.096 m, 0.20: 0.20 m). Exploration
 (:meth:`initial_policy`) is per joint: a weight's std moves its joint's desired angle by at most
 ``initial_weight_std`` rad (one value per joint: ankle, knee, hip, shoulder; the late basis
 functions act through a small phase, so their weights need ~100x larger steps for the same
 motion, see :meth:`weight_response`); the release time's is ``initial_release_std`` s. The
-defaults (legs 0.005, shoulder 0.15 rad, release 0.07 s) put the exploration where it moves the
+defaults (ankle and knee 0.005, hip 0.02, shoulder 0.15 rad, release 0.07 s; the hip's is
+larger so that the lean can be undone) put the exploration where it moves the
 landing: an isotropic 0.02 rad put 30 of the 41 dimensions into the legs, where it mostly adds
 balance noise, and at 0.1 rad in every joint the summed perturbations saturate the ankle on 84%
 of the steps and every throw collapses (``experiments/throwing_diagnostics.py``).
 
 Reward constants. c1 = ``fall_penalty`` = 100: a short fall (the balance point 0.1 m outside the
-foot for 0.2 s) costs 10, more than missing by 5 m; the initial policy pays ~150 (CoM).
+foot for 0.2 s) costs 10, more than missing by 5 m; the initial policy pays 10 (CoM).
 H = diag(1 / torque_limit^2), so a step at every torque limit costs 4;
 c2 = ``energy_cost`` = 0.004: the balanced, accurate throws of the oracle use sum u^T H u
 of about 20 - 60, i.e. an energy term of 0.1 - 0.25 (the distance term of a throw that misses by
@@ -65,9 +69,10 @@ of about 20 - 60, i.e. an energy term of 0.1 - 0.25 (the distance term of a thro
 
 Feasibility (``experiments/throwing_oracle.py``, ``experiments/results/throwing_oracle.md``):
 omega optimised per target on this simulator hits every target of the 5 x 5 evaluation grid
-without a fall (mean error 0.4 mm, max 2.2 mm) with the foot, torque limits and constants here,
-so nothing had to be recalibrated for feasibility. Those throws run at the limits (CoP within
-1 mm of heel and toe, torques saturated at times). A balanced throw is a narrow target: a
+without a fall under the default CoM measure (mean error 0.7 mm, max 2.5 mm; under the CoP
+measure and the release rounded to the control step, as calibrated before: 0.4 / 2.2 mm). Those
+throws run at the limits (torques saturated at times; CoP-feasible before, CoM-feasible with a
+1 cm margin now). A balanced throw is a narrow target: a
 14 m/s release (needed for (15, 4) m) spins the 8.5 kg arm at ~14 rad/s, whose ~800 N
 centripetal pull alone would move the CoP by metres, and the knee, hip and ankle must
 counter-move within ~0.1 s. Random search (CMA-ES from the demonstration or from standing) stays
@@ -145,11 +150,11 @@ class ThrowingTask(Task):
         fall_penalty: float = 100.0,
         energy_cost: float = 0.004,
         demo_windup_amplitude: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
-        demo_swing_amplitude: Sequence[float] = (0.0, 0.0, 0.4, 1.0),
+        demo_swing_amplitude: Sequence[float] = (0.0, 0.0, 0.15, 1.0),
         demo_windup: Sequence[float] = (0.2, 1.0),
         demo_swing: Sequence[float] = (0.7, 1.5),
         demo_release: float = 0.8,
-        initial_weight_std: float | Sequence[float] = (0.005, 0.005, 0.005, 0.15),
+        initial_weight_std: float | Sequence[float] = (0.005, 0.005, 0.02, 0.15),
         initial_release_std: float = 0.07,
         balance: str = "com",
     ) -> None:

@@ -268,7 +268,7 @@ def test_the_fall_flags_and_metrics_of_the_initial_throw(task, initial_throws):
     flags = task.flags(out, ctx)
     assert float(flags["fell"][0]) == 1.0 and float(flags["cop_fell"][0]) == 1.0
     met = task.metrics(out, ctx)
-    assert float(met["balance_excess"][0]) > 0.1  # CoM ~0.55 m, toe 0.2 m
+    assert float(met["balance_excess"][0]) > 0.05  # CoM ~0.30 m, toe 0.2 m
     assert float(met["cop_excess"][0]) > 0.5
     arm_only = ThrowingTask(demo_swing_amplitude=(0.0, 0.0, 0.0, 1.0))
     c = ctx[:1]
@@ -279,7 +279,7 @@ def test_the_fall_flags_and_metrics_of_the_initial_throw(task, initial_throws):
 
 def test_per_joint_initial_exploration(task):
     K = task.dmp.n_weights_per_dim
-    scale = task.omega_scale([0.005, 0.005, 0.005, 0.15], 0.07)
+    scale = task.omega_scale([0.005, 0.005, 0.02, 0.15], 0.07)
     ref = task.omega_scale(1.0, 0.07)[:K]
     torch.testing.assert_close(scale[:K], 0.005 * ref)
     torch.testing.assert_close(scale[3 * K : 4 * K], 0.15 * ref)
