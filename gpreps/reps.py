@@ -30,10 +30,19 @@ whitened (an SVD also drops collinear or constant directions). Under this affine
 g_raw(std * eta', std * P theta') = max R + std * g'(eta', theta'), so the minimisers map back
 exactly and the weights are unchanged. In normalised units theta is found by a damped Newton
 method for each eta (warm-started), and eta by Brent's method on log eta for KL(eta) = eps
-after a bracketing search over decades. If KL stays below eps however small eta gets (eps at
-least the largest KL the feature constraint allows, e.g. eps >= log N with F = 0) the bound is
-inactive: the dual optimum is eta -> 0 and the solver returns the smallest eta it tried. If all
-returns are equal the optimum is eta -> infinity with uniform weights; `eta` is then ``inf``.
+after a bracketing search over decades. Newton steps the offset from its start point, so the
+log-weights (R_i - theta^T phi_i) / eta are exact to round-off even at small eta (stepping
+theta itself would quantise them to ulp(theta) / eta, 1e-6 at eta = 1e-10). h is convex with
+h' = eps - KL, so h(eta) - inf h <= eta (eps - KL(eta)): while KL < eps the walk down goes on
+until this bound is below 1e-8 (or eta = 1e-10), however flat KL(eta) has become -- with few
+samples per feature KL reaches its eta -> 0 limit within a decade or two while h still falls.
+If KL never reaches eps (eps at least the largest KL the feature constraint allows, e.g.
+eps >= log N with F = 0) the bound is inactive: the dual optimum is eta -> 0, and the solver
+returns that last eta, whose dual value is within 1e-8 std(R) of the infimum (1e-10 eps std(R)
+for eps > 100). Stopping there rather than at eta = 1e-10 keeps the weights from resolving
+return differences of order eta, i.e. round-off, where the returns are explained by the
+features. If all returns are equal the optimum is eta -> infinity with uniform weights; `eta`
+is then ``inf``.
 """
 
 from __future__ import annotations
@@ -62,6 +71,7 @@ _LOG_ETA_MIN = math.log(1e-10)
 _LOG_ETA_MAX = math.log(1e10)
 _GRAD_TOL = 1e-10  # Newton stops when max |phi_hat - sum w phi| is below this
 _ACCEPT_TOL = 1e-7  # feature mismatch above this at the end means failure
+_INACTIVE_TOL = 1e-8  # walk down in eta until eta (eps - KL) <= this (bound inactive)
 _DECADE = math.log(10.0)
 
 
@@ -130,43 +140,50 @@ def _theta_newton(
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Minimise g(eta, .) over theta for fixed eta (normalised units, phi centred).
 
+    Newton works on the offset delta = theta' - theta from the start ``theta``: the residuals
+    a = r - phi theta are formed once, and z = (a - phi delta) / eta. Stepping theta itself
+    would quantise z to steps of ulp(theta) / eta (about 1e-6 at eta = 1e-10), which the
+    feature match cannot get below; delta is small, so z is exact to round-off for any eta.
+
     Returns (theta (k,), log-weights (N,), max |feature mismatch|).
     """
+    a = r - phi @ theta
+    a = a - a.max()  # a constant shift changes neither the weights nor the minimiser
 
-    def evaluate(th: np.ndarray) -> tuple[float, np.ndarray]:
-        z = (r - phi @ th) / eta
+    def evaluate(delta: np.ndarray) -> tuple[float, np.ndarray]:
+        z = (a - phi @ delta) / eta
         lse = float(logsumexp(z))
-        # phi_hat is 0 up to round-off, so g(eta, theta) = eta * lse + const
-        return eta * lse, z - lse
+        # phi_hat is 0 up to round-off, so g(eta, theta + delta) = eta * lse + const
+        return lse, z - lse
 
-    f, logw = evaluate(theta)
     k = phi.shape[1]
+    delta = np.zeros(k)
+    f, logw = evaluate(delta)
     if k == 0:
         return theta, logw, 0.0
     eye = np.eye(k)
     for _ in range(max_iter):
         w = np.exp(logw)
         m = phi.T @ w
-        grad = -m
-        gmax = float(np.abs(grad).max())
+        gmax = float(np.abs(m).max())
         if gmax <= _GRAD_TOL:
             break
         d = phi - m
-        H = (d.T * w) @ d / eta + (1e-10 / eta) * eye  # Cov_w(phi) / eta, damped
-        step = np.linalg.solve(H, -grad)
-        slope = float(grad @ step)
-        slack = 1e-14 * max(abs(f), 1e-300)  # accept round-off level increases near the optimum
+        # Newton step of lse(delta): gradient -m / eta, Hessian Cov_w(phi) / eta^2 (damped)
+        step = eta * np.linalg.solve((d.T * w) @ d + 1e-10 * eye, m)
+        slope = -float(m @ step) / eta
+        slack = 1e-14 * max(abs(f), 1.0)  # accept round-off level increases near the optimum
         t = 1.0
         while True:
-            f_new, logw_new = evaluate(theta + t * step)
+            f_new, logw_new = evaluate(delta + t * step)
             if f_new <= f + 1e-4 * t * slope + slack:
                 break
             t *= 0.5
             if t < 1e-12:
-                return theta, logw, gmax
-        theta, f, logw = theta + t * step, f_new, logw_new
+                return theta + delta, logw, gmax
+        delta, f, logw = delta + t * step, f_new, logw_new
     w = np.exp(logw)
-    return theta, logw, float(np.abs(phi.T @ w).max())
+    return theta + delta, logw, float(np.abs(phi.T @ w).max())
 
 
 class _NormalisedDual:
@@ -204,13 +221,21 @@ def _solve_normalised(
                 raise RuntimeError(f"KL={kl:.3g} > epsilon even at the largest eta")
             logw, kl, mismatch = dual.solve(log_eta)
         hi = log_eta
-    else:  # walk down until KL >= eps, or KL stops growing (bound inactive)
+    else:  # walk down until KL >= eps, or until g is provably within _INACTIVE_TOL of its infimum
+        # h(eta) = min_theta g is convex with h' = eps - KL, so h(eta) - inf h <= eta (eps - KL).
+        # KL stalling is no stopping signal: with few samples per feature KL reaches its eta -> 0
+        # limit within a decade or two while h still falls by eta (eps - KL).
         while kl < eps:
-            hi, log_eta, prev = log_eta, log_eta - _DECADE, kl
-            logw, kl, mismatch = dual.solve(log_eta)
-            if kl < eps and (log_eta <= _LOG_ETA_MIN or kl - prev <= 1e-12 * max(kl, 1.0)):
-                note = f"KL bound inactive: max KL {kl:.6g} < epsilon={eps:.6g}"
+            excess = math.exp(log_eta) * (eps - kl)
+            if excess <= _INACTIVE_TOL or log_eta <= _LOG_ETA_MIN:
+                note = (
+                    f"KL bound inactive: KL {kl:.6g} < epsilon={eps:.6g} down to "
+                    f"eta={math.exp(log_eta):.0e} std(R), dual value within {excess:.1e} std(R) "
+                    "of its infimum"
+                )
                 return log_eta, dual.theta, logw, kl, mismatch, note
+            hi, log_eta = log_eta, max(log_eta - _DECADE, _LOG_ETA_MIN)
+            logw, kl, mismatch = dual.solve(log_eta)
         lo = log_eta
     root = brentq(lambda x: dual.solve(x)[1] - eps, lo, hi, xtol=1e-12, rtol=1e-12, maxiter=200)
     logw, kl, mismatch = dual.solve(root)

@@ -21,7 +21,7 @@ import math
 import numpy as np
 import pytest
 import torch
-from scipy.optimize import minimize
+from scipy.optimize import linprog, minimize
 from scipy.special import logsumexp
 
 import gpreps.reps as reps_module
@@ -294,3 +294,100 @@ def test_update_shape_errors_and_state():
     with pytest.raises(ShapeError, match="returns"):
         learner.update(policy, torch.zeros(5, 1), torch.zeros(5, 2), torch.zeros(4))
     learner.load_state_dict(learner.state_dict())
+
+
+# ---------------------------------------------------------------- few samples per feature
+# With N = 10-30 samples and F = 3-8 features the feature constraint alone pins the weights as
+# eta -> 0 (an LP vertex, F + 1 samples) at a KL below eps, so the bound is inactive and the dual
+# infimum is the LP value max {w^T R : w in the simplex, sum_i w_i phi_i = phi_hat}. KL(eta)
+# reaches that limit within a decade or two; the solver used to stop there (eta 1e-5 to 1e-3
+# std(R)), leaving g above its infimum by eta (eps - KL), 1e-5 to 4e-3 std(R); and at eta <= 1e-9
+# its Newton solve could not match the features to 1e-7 (theta's round-off over eta).
+
+
+def dual_value(R: np.ndarray, Phi: np.ndarray, eps: float, eta: float, theta: np.ndarray) -> float:
+    """g(eta, theta) in raw units."""
+    z = (R - Phi @ theta) / eta
+    return eta * eps + theta @ Phi.mean(axis=0) + eta * (logsumexp(z) - math.log(len(R)))
+
+
+def lp_limit(R: np.ndarray, Phi: np.ndarray) -> tuple[float, np.ndarray]:
+    """Independent solution of the eta -> 0 limit: max w^T R over the simplex with matched
+    feature averages (HiGHS, on standardised returns and features). Returns (value, w)."""
+    N = len(R)
+    r = (R - R.mean()) / R.std()
+    ph = (Phi - Phi.mean(axis=0)) / Phi.std(axis=0)
+    A = np.vstack([np.ones(N), ph.T])
+    b = np.r_[1.0, np.zeros(Phi.shape[1])]
+    res = linprog(-r, A_eq=A, b_eq=b, bounds=(0, None), method="highs")
+    assert res.status == 0, res.message
+    w = np.clip(res.x, 0.0, None)
+    return R.mean() + R.std() * float(w @ r), w / w.sum()
+
+
+def make_few_sample_problem(seed: int, N: int, F: int, kind: str, scale: float):
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(-1.0, 1.0, (N, F))
+    if kind == "normal":
+        noise = rng.normal(size=N)
+    elif kind in ("t1", "t2"):
+        noise = rng.standard_t(int(kind[1]), size=N)
+    elif kind == "lognormal":
+        noise = np.exp(2.0 * rng.normal(size=N))
+    else:  # "neg_lognormal"
+        noise = -np.exp(2.0 * rng.normal(size=N))
+    return scale * (noise + s @ rng.normal(size=F)), s
+
+
+def check_dual_minimum(R: np.ndarray, Phi: np.ndarray, eps: float) -> None:
+    """solve_dual's g is at the independent minimum (to 1e-7 max(|g|, std R)), KL <= eps."""
+    res = solve_dual(torch.tensor(R), torch.tensor(Phi), eps)
+    w = check_invariants(res, R, Phi, eps)
+    assert res.kl <= eps * (1 + 1e-6)
+    assert (np.abs(w @ Phi - Phi.mean(axis=0)) / Phi.std(axis=0)).max() <= 1e-7
+    g = dual_value(R, Phi, eps, res.eta, res.theta.numpy())
+    # Any feasible w with KL(w) <= eps has w^T R <= inf g (weak duality), and every g(eta, theta)
+    # is >= inf g, so the LP optimum is inf g whenever its KL is <= eps; otherwise use (the
+    # smaller of it and) the L-BFGS-B minimiser, both upper bounds on inf g.
+    best, w_lp = lp_limit(R, Phi)
+    kl_lp = float(np.sum(w_lp[w_lp > 0] * np.log(len(R) * w_lp[w_lp > 0])))
+    if kl_lp > eps:
+        eta_ref, th_ref, _ = reference_dual(R, Phi, eps)
+        best = min(best, dual_value(R, Phi, eps, eta_ref, th_ref))
+    tol = 1e-7 * max(abs(best), R.std())
+    assert g - best <= tol, (g - best) / R.std()
+    assert g - w @ R <= tol  # our own duality gap: (eta, theta, w) certify each other
+    if kl_lp <= eps:
+        assert g >= best - tol  # g cannot go below its infimum: checks the LP reference itself
+
+
+# (seed, N, F, eps, returns, scale): excess of g over the LP optimum before the fix, in std(R).
+FEW_SAMPLE_FAILURES = [
+    (5, 15, 5, 2.0, "normal", 1.0),  # 5.7e-4, stopped at eta = 1e-3 std(R), KL 1.43
+    (22, 15, 5, 2.0, "t2", 1.0),  # 1.0e-3
+    (32, 15, 5, 2.0, "t2", 1e-6),  # 9.1e-4 (1.3e-2 of |g|)
+    (18, 15, 5, 2.0, "lognormal", 1e-6),  # 6.7e-4
+    (25, 15, 5, 2.0, "normal", 1e6),  # 9.5e-4
+    (24, 15, 5, 2.0, "neg_lognormal", 1.0),  # 9.2e-6
+    (0, 15, 5, 2.0, "normal", 1e-6),  # 1.0e-5, KL changed by round-off only from 1e-4 down
+    (1136, 11, 6, 4.74, "lognormal", 1.0),  # 4.0e-3
+    (1159, 21, 3, 2.6, "t2", 1e-6),  # success=False: feature mismatch 6.9e-7 at eta = 1e-10
+]
+
+
+@pytest.mark.parametrize(("seed", "N", "F", "eps", "kind", "scale"), FEW_SAMPLE_FAILURES)
+def test_few_samples_per_feature_reach_the_dual_minimum(seed, N, F, eps, kind, scale):
+    R, Phi = make_few_sample_problem(seed, N, F, kind, scale)
+    check_dual_minimum(R, Phi, eps)
+
+
+def test_few_samples_per_feature_random_grid():
+    rng = np.random.default_rng(20240615)
+    kinds = ["normal", "t1", "t2", "lognormal", "neg_lognormal"]
+    for i in range(24):
+        N, F = int(rng.integers(10, 31)), int(rng.integers(3, 9))
+        F = min(F, N - 2)
+        eps = float(rng.uniform(1.0, 5.0))
+        kind, scale = kinds[i % 5], [1e-6, 1.0, 1e6][i % 3]
+        R, Phi = make_few_sample_problem(int(rng.integers(1 << 30)), N, F, kind, scale)
+        check_dual_minimum(R, Phi, eps)
