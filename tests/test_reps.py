@@ -391,3 +391,33 @@ def test_few_samples_per_feature_random_grid():
         kind, scale = kinds[i % 5], [1e-6, 1.0, 1e6][i % 3]
         R, Phi = make_few_sample_problem(int(rng.integers(1 << 30)), N, F, kind, scale)
         check_dual_minimum(R, Phi, eps)
+
+
+# ------------------------------------------------ covariance fits of the update (issue #9)
+@pytest.mark.parametrize("covariance", ["ml", "old_mean", "entropy"])
+def test_update_covariance_fits(covariance):
+    """Each fit improves the toy problem; only `entropy` bounds the entropy loss per update."""
+    g = torch.Generator().manual_seed(0)
+    learner = ContextualREPS(epsilon=1.0, covariance=covariance, max_entropy_loss=0.3)
+    pol = learner.init_policy(LinearGaussianPolicy.isotropic(torch.zeros(2, dtype=DT), 1.0, 1))
+    losses = []
+    for _ in range(15):
+        s = 2 * torch.rand(40, 1, generator=g, dtype=DT) - 1
+        om = pol.sample(s, generator=g)
+        h0 = float(pol.entropy(s[:1])[0])
+        stats = learner.update(pol, s, om, toy_returns(s, om))
+        losses.append(h0 - stats["entropy"])
+    err = float((pol.a - TARGET_B).norm() + (pol.A - TARGET_A).norm())
+    assert err < 1.0  # initial error 2.9
+    if covariance == "entropy":
+        assert max(losses) <= 0.3 + 1e-9
+    else:
+        assert max(losses) > 0.3
+
+
+def test_covariance_fit_is_checked_at_construction():
+    with pytest.raises(ConfigError, match="covariance='textbook'"):
+        ContextualREPS(covariance="textbook")
+    with pytest.raises(ConfigError, match="max_entropy_loss"):
+        ContextualREPS(max_entropy_loss=-0.5)
+    assert ContextualREPS().covariance == "entropy"  # the default (README)
