@@ -1,0 +1,69 @@
+"""Model bias of a GPREPS throwing run: predicted vs true outcome of the policy mean on the grid.
+
+    .venv/bin/python experiments/throwing_model_bias.py RUN_DIR [--trajectories 20]
+
+Refits the run's forward-model graph on all its stored episodes (as the next update would),
+then, for the policy mean on the task's evaluation grid, prints the reward, target error,
+landing x and balance penalty predicted through the graph (L sampled trajectories each, the
+run's ``sample_scale`` and also 0 = mean propagation for the dynamics) beside the simulator's.
+Nothing in RUN_DIR is written (logger off; the trainer is only built, never run).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+from omegaconf import OmegaConf
+
+from gpreps.cli import build_trainer
+from gpreps.tasks.throwing import landing_x
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run_dir")
+    ap.add_argument("--trajectories", type=int, default=20)
+    ap.add_argument("--seed", type=int, default=0)
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    cfg = OmegaConf.load(f"{a.run_dir}/.hydra/config.yaml")
+    cfg.logger = OmegaConf.create({"_target_": "gpreps.logging.NullLogger"})
+    tr = build_trainer(cfg, a.run_dir)  # opens the store and the last checkpoint
+    task, policy, source = tr.task, tr.policy, tr.source
+    episodes = [e for e in tr.store.episodes if not e.failed]
+    source.graph.fit(task, episodes)
+    c = task.eval_contexts()
+    om = policy.mean(c).to(torch.float64)
+    true = task.simulate(c, om)
+    L, g = a.trajectories, torch.Generator().manual_seed(a.seed)
+    cl = c[:, None].expand(-1, L, -1)
+    print(f"{a.run_dir}: {len(episodes)} episodes, policy mean on {len(c)} grid targets")
+    x = landing_x(true["ball"])
+    pen_true = task.fall_penalty * task.balance_violation(true).sum(-1).mean()
+    print(
+        f"  simulator: reward {float(task.reward(true, c).mean()):.2f}, error "
+        f"{float(task.error(true, c).mean()):.2f} m, landing x {float(x.min()):.2f} .. "
+        f"{float(x.max()):.2f} m, balance penalty {float(pen_true):.2f}"
+    )
+    dyn = source.graph["dynamics"]
+    for scale in (dyn.sample_scale, 0.0):
+        dyn.sample_scale = scale
+        graph = source.graph.to(dtype=torch.float32)
+        with torch.no_grad():
+            p = task.rollout(graph, c.float(), om.float(), L, g)
+        p = {k: v.double() for k, v in p.items()}
+        reward = task.reward(p, cl).mean(-1)
+        corr = float(torch.corrcoef(torch.stack([reward, task.reward(true, c)]))[0, 1])
+        dx = landing_x(p["ball"]).nanmean(-1) - landing_x(true["ball"])
+        pen = task.fall_penalty * task.balance_violation(p).sum(-1).mean(-1)
+        err = float(task.error(p, cl).mean())
+        print(
+            f"  model (dynamics sample_scale {scale}): reward {float(reward.mean()):.2f} (corr "
+            f"with the simulator's over the grid {corr:.2f}), error {err:.2f} m, landing x off "
+            f"by {float(dx.abs().mean()):.2f} m, balance penalty {float(pen.mean()):.2f}"
+        )
+
+
+if __name__ == "__main__":
+    main()
