@@ -1,12 +1,15 @@
 """Model bias of a GPREPS throwing run: predicted vs true outcome of the policy mean on the grid.
 
-    .venv/bin/python experiments/throwing_model_bias.py RUN_DIR [--trajectories 20]
+    .venv/bin/python experiments/throwing_model_bias.py RUN_DIR [--trajectories 20] \
+        [--set model.nodes.dynamics.gp.num_inducing=300 ...]
 
 Refits the run's forward-model graph on all its stored episodes (as the next update would),
 then, for the policy mean on the task's evaluation grid, prints the reward, target error,
 landing x and balance penalty predicted through the graph (L sampled trajectories each, the
 run's ``sample_scale`` and also 0 = mean propagation for the dynamics) beside the simulator's.
-Nothing in RUN_DIR is written (logger off; the trainer is only built, never run).
+``--set KEY=VALUE`` changes the run's composed config first (a YAML value), e.g. to refit the
+dynamics GP with more pseudo inputs. Nothing in RUN_DIR is written (logger off; the trainer is
+only built, never run).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import argparse
 
 import torch
+import yaml
 from omegaconf import OmegaConf
 
 from gpreps.cli import build_trainer
@@ -25,9 +29,13 @@ def main(argv=None) -> None:
     ap.add_argument("run_dir")
     ap.add_argument("--trajectories", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", action="append", default=[], help="KEY=VALUE config override")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = OmegaConf.load(f"{a.run_dir}/.hydra/config.yaml")
+    for kv in a.set:
+        key, _, value = kv.partition("=")
+        OmegaConf.update(cfg, key, yaml.safe_load(value))
     cfg.logger = OmegaConf.create({"_target_": "gpreps.logging.NullLogger"})
     tr = build_trainer(cfg, a.run_dir)  # opens the store and the last checkpoint
     task, policy, source = tr.task, tr.policy, tr.source

@@ -288,3 +288,48 @@ def test_per_joint_initial_exploration(task):
     torch.testing.assert_close(std, scale)
     with pytest.raises(Exception, match="initial_weight_std"):
         ThrowingTask(initial_weight_std=[0.1, 0.1])
+
+
+def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
+    """experiments/throwing_model_bias.py refits a run's models and prints predicted beside
+    true numbers, without writing into the run directory."""
+    import importlib.util
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from gpreps.cli import build_trainer
+
+    root = Path(__file__).resolve().parents[2]
+    small_gp = "{num_inducing: 8, approximation: fitc, iterations: 5}"
+    overrides = [
+        "task=throwing",
+        "algorithm=gpreps",
+        "logger=none",
+        "trainer.progress=false",
+        "trainer.max_episodes=4",
+        "algorithm.initial_episodes=3",
+        "algorithm.source.samples=8",
+        "algorithm.source.trajectories=2",
+        f"model.nodes.dynamics.gp={small_gp}",
+        f"model.nodes.release.gp={small_gp}",
+        f"model.nodes.flight.gp={small_gp}",
+    ]
+    with initialize_config_dir(config_dir=str(root / "conf"), version_base="1.3"):
+        cfg = compose(config_name="config", overrides=overrides)
+    run = tmp_path / "run"
+    build_trainer(cfg, run).run()
+    (run / ".hydra").mkdir()
+    OmegaConf.save(cfg, run / ".hydra" / "config.yaml")
+    before = sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*"))
+    spec = importlib.util.spec_from_file_location(
+        "throwing_model_bias", root / "experiments" / "throwing_model_bias.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    mod.main([str(run), "--trajectories", "2", "--set", "model.nodes.dynamics.gp.num_inducing=6"])
+    out = capsys.readouterr().out
+    assert "4 episodes" in out and "simulator: reward" in out
+    assert out.count("model (dynamics sample_scale") == 2
+    assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
