@@ -60,13 +60,20 @@ class Episode:
     duration: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain data for ``torch.save``. Tensors are cloned: an episode's fields are often views
+        into a batch's tensors (batched execution), and ``torch.save`` writes a view's whole
+        storage, which made each throwing episode of a 500-throw batch 5.7 MB instead of 11 kB."""
+
+        def own(t: torch.Tensor) -> torch.Tensor:
+            return t.detach().cpu().clone()
+
         return {
             "format": FORMAT,
             "index": int(self.index),
-            "context": self.context.detach().cpu(),
-            "omega": self.omega.detach().cpu(),
+            "context": own(self.context),
+            "omega": own(self.omega),
             "reward": float(self.reward),
-            "outcome": {k: v.detach().cpu() for k, v in self.outcome.items()},
+            "outcome": {k: own(v) for k, v in self.outcome.items()},
             "error": float(self.error),
             "flags": {k: float(v) for k, v in self.flags.items()},
             "failed": bool(self.failed),

@@ -102,3 +102,17 @@ def test_missing_episode_in_the_middle_raises(tmp_path):
     (tmp_path / "000001.pt").unlink()
     with pytest.raises(StoreError, match="000001.pt is listed"):
         EpisodeStore(tmp_path)
+
+
+def test_an_episode_cut_from_a_batch_stores_only_its_own_data(tmp_path):
+    """torch.save writes a view's whole storage: an episode sliced from a 500-episode batch must
+    not carry the other 499 (it did: 5.7 MB per throwing episode)."""
+    batch = torch.randn(500, 101, 8, dtype=torch.float64)  # 3.2 MB
+    contexts, omegas = torch.randn(500, 2), torch.randn(500, 41)
+    ep = Episode(7, contexts[7], omegas[7], -1.0, {"x": batch[7]}, error=1.0)
+    store = EpisodeStore(tmp_path)
+    store.append(Episode(0, contexts[0], omegas[0], -1.0, {"x": batch[0]}, error=1.0))
+    size = (tmp_path / "000000.pt").stat().st_size
+    assert size < 20_000, size  # 101 x 8 doubles = 6.5 kB of data, plus the zip container
+    torch.testing.assert_close(EpisodeStore(tmp_path).episodes[0].outcome["x"], batch[0])
+    assert ep.to_dict()["outcome"]["x"].untyped_storage().nbytes() == 101 * 8 * 8
