@@ -52,8 +52,8 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from gpreps.errors import ConfigError, check_samples
-from gpreps.policies.upper import LinearGaussianPolicy, weighted_linear_fit
+from gpreps.errors import ConfigError, check_finite, check_samples
+from gpreps.policies.upper import LinearGaussianPolicy, floor_eigenvalues, weighted_linear_fit
 
 __all__ = ["ContextualCMAES", "cmaes_constants", "polynomial_features"]
 
@@ -149,7 +149,7 @@ class ContextualCMAES:
 
     # ------------------------------------------------------------------ update
     def _advantages(self, s: Tensor, R: Tensor) -> Tensor:
-        N, C = s.shape
+        N = s.shape[0]
         degree = self.baseline_degree
         while degree > 0 and polynomial_features(s[:1], degree).shape[1] >= N:
             degree -= 1  # too few samples for this baseline
@@ -176,9 +176,7 @@ class ContextualCMAES:
         if N < 2:
             raise ConfigError(f"contextual CMA-ES needs N >= 2 samples per update, got {N}")
         for name, t in (("contexts", contexts), ("omegas", omegas), ("returns", returns)):
-            bad = int((~torch.isfinite(t)).sum())
-            if bad:
-                raise ValueError(f"{name} has {bad} non-finite entries (of {t.numel()})")
+            check_finite(name, t)
         if self._state is None:
             self.init_policy(policy)
         st = self._state
@@ -231,10 +229,7 @@ class ContextualCMAES:
         if not (math.isfinite(sigma) and sigma > 0 and bool(torch.isfinite(Cm).all())):
             raise FloatingPointError(f"contextual CMA-ES diverged (sigma={sigma!r})")
 
-        Sigma = sigma**2 * Cm
-        ev, V = torch.linalg.eigh(Sigma)
-        lo = max(self.min_variance, 1e-12 * float(ev.max().clamp_min(0.0)), torch.finfo(dt).tiny)
-        Sigma = (V * ev.clamp_min(lo)) @ V.T
+        Sigma = floor_eigenvalues(sigma**2 * Cm, self.min_variance)
         pdt, dev = policy.a.dtype, policy.a.device
         policy.assign(*(t.to(device=dev, dtype=pdt) for t in (a, A, Sigma)))
         self._state = {

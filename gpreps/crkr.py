@@ -44,16 +44,17 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from gpreps.errors import ConfigError, ShapeError, check_positive, check_samples, check_shape
+from gpreps.errors import (
+    ConfigError,
+    ShapeError,
+    check_finite,
+    check_positive,
+    check_samples,
+    check_shape,
+)
 from gpreps.policies.upper import LinearGaussianPolicy
 
 __all__ = ["CrKR", "CrKRPolicy", "costs_from_returns"]
-
-
-def _check_finite(name: str, tensor: Tensor) -> None:
-    bad = int((~torch.isfinite(tensor)).sum())
-    if bad:
-        raise ValueError(f"{name} has {bad} non-finite entries (of {tensor.numel()})")
 
 
 def costs_from_returns(returns: Tensor, c_min: float = 0.01) -> Tensor:
@@ -64,7 +65,7 @@ def costs_from_returns(returns: Tensor, c_min: float = 0.01) -> Tensor:
     if returns.ndim != 1:
         raise ShapeError(f"returns has shape {tuple(returns.shape)}, expected (N,)")
     check_positive("c_min", c_min)
-    _check_finite("returns", returns)
+    check_finite("returns", returns)
     if returns.shape[0] == 0:
         return returns.clone()
     top, span = returns.max(), returns.max() - returns.min()
@@ -134,7 +135,7 @@ class CrKRPolicy:
         ref = self.initial.a
         s, om, c = (t.detach().to(ref).clone() for t in (contexts, omegas, costs))
         for name, t in (("contexts", s), ("omegas", om), ("costs", c)):
-            _check_finite(name, t)
+            check_finite(name, t)
         if N and not bool((c > 0).all()):
             raise ConfigError(f"costs must be > 0; min is {float(c.min())}")
         if N and not self.scales_fixed:
@@ -301,7 +302,7 @@ class CrKR:
         if not isinstance(policy, CrKRPolicy):
             raise ConfigError(f"policy must be a CrKRPolicy (from init_policy), got {policy!r}")
         check_samples(contexts, omegas, returns, policy.context_dim, policy.omega_dim, "returns")
-        _check_finite("returns", returns)
+        check_finite("returns", returns)
         if self.accumulate and self._contexts is not None:
             contexts = torch.cat([self._contexts, contexts.to(self._contexts)])
             omegas = torch.cat([self._omegas, omegas.to(self._omegas)])

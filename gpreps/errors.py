@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import torch
+
 
 class GPREPSError(Exception):
     """Base class of every error gpreps raises on purpose."""
@@ -37,6 +39,13 @@ def check_positive(name: str, value, *, allow_zero: bool = False) -> None:
     if not ok:
         rng = ">= 0" if allow_zero else "> 0"
         raise ConfigError(f"{name}={value!r} is out of range: it must be {rng}")
+
+
+def check_finite(name: str, tensor) -> None:
+    """Raise ValueError naming ``name`` and how many of its entries are NaN or infinite."""
+    bad = int((~torch.isfinite(tensor)).sum())
+    if bad:
+        raise ValueError(f"{name} has {bad} non-finite entries (of {tensor.numel()})")
 
 
 def check_samples(

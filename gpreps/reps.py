@@ -59,7 +59,7 @@ from scipy.optimize import brentq
 from scipy.special import logsumexp
 from torch import Tensor
 
-from gpreps.errors import ConfigError, ShapeError, check_samples, check_shape
+from gpreps.errors import ConfigError, ShapeError, check_finite, check_samples, check_shape
 from gpreps.policies.upper import LinearGaussianPolicy, check_covariance_fit
 
 __all__ = ["ContextFeatures", "ContextualREPS", "DualResult", "solve_dual"]
@@ -105,12 +105,6 @@ def _check_epsilon(epsilon: float) -> float:
     if not (math.isfinite(eps) and eps > 0):
         raise ConfigError(f"epsilon={epsilon!r} is out of range: it must be finite and > 0")
     return eps
-
-
-def _count_nonfinite(name: str, tensor: Tensor) -> None:
-    bad = int((~torch.isfinite(tensor)).sum())
-    if bad:
-        raise ValueError(f"{name} has {bad} non-finite entries (of {tensor.numel()})")
 
 
 # ---------------------------------------------------------------------------- numerics
@@ -267,8 +261,8 @@ def solve_dual(returns: Tensor, features: Tensor, epsilon: float) -> DualResult:
     if features.ndim != 2:
         raise ShapeError(f"features has shape {tuple(features.shape)}, expected ({N}, F)")
     check_shape("features", features, (N, None))
-    _count_nonfinite("returns", returns)
-    _count_nonfinite("features", features)
+    check_finite("returns", returns)
+    check_finite("features", features)
     F = features.shape[1]
     w_dtype = returns.dtype if returns.dtype.is_floating_point else torch.float64
     t_dtype = features.dtype if features.dtype.is_floating_point else torch.float64

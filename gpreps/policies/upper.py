@@ -58,7 +58,13 @@ from torch import Tensor
 
 from gpreps.errors import ConfigError, ShapeError, check_positive, check_samples, check_shape
 
-__all__ = ["COVARIANCE_FITS", "LinearGaussianPolicy", "entropy_bounded", "weighted_linear_fit"]
+__all__ = [
+    "COVARIANCE_FITS",
+    "LinearGaussianPolicy",
+    "entropy_bounded",
+    "floor_eigenvalues",
+    "weighted_linear_fit",
+]
 
 _REL_EIG_FLOOR = 1e-12
 
@@ -97,6 +103,16 @@ def weighted_linear_fit(s: Tensor, om: Tensor, w: Tensor, ridge: float) -> tuple
     else:
         A = cross
     return om_bar - A @ s_bar, A
+
+
+def floor_eigenvalues(Sigma: Tensor, floor: float) -> Tensor:
+    """Symmetric ``Sigma (W, W)`` with every eigenvalue clipped from below at
+    ``max(floor, 1e-12 * largest eigenvalue, tiny)`` (module docstring, "Sigma floor")."""
+    evals, evecs = torch.linalg.eigh(Sigma)
+    lo = max(floor, _REL_EIG_FLOOR * float(evals.max().clamp_min(0.0)))
+    lo = max(lo, torch.finfo(evals.dtype).tiny)
+    out = (evecs * evals.clamp_min(lo)) @ evecs.transpose(0, 1)
+    return 0.5 * (out + out.transpose(0, 1))
 
 
 def entropy_bounded(Sigma_old: Tensor, Sigma_new: Tensor, max_loss: float) -> Tensor:
@@ -302,11 +318,7 @@ class LinearGaussianPolicy:
         Sigma = 0.5 * (Sigma + Sigma.transpose(0, 1))
         if covariance == "entropy":
             Sigma = entropy_bounded(self.Sigma, Sigma, float(max_entropy_loss))
-        evals, evecs = torch.linalg.eigh(Sigma)
-        lo = max(floor, _REL_EIG_FLOOR * float(evals.max().clamp_min(0.0)))
-        lo = max(lo, torch.finfo(evals.dtype).tiny)
-        Sigma = (evecs * evals.clamp_min(lo)) @ evecs.transpose(0, 1)
-        self._set(a, A, 0.5 * (Sigma + Sigma.transpose(0, 1)))
+        self._set(a, A, floor_eigenvalues(Sigma, floor))
         return self
 
     def assign(self, a: Tensor, A: Tensor, Sigma: Tensor) -> LinearGaussianPolicy:
