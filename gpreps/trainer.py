@@ -304,7 +304,7 @@ class Trainer:
         for k, v in self.task.flags(outcome, contexts).items():
             out[f"eval_{k}_rate"] = float(v.float().mean())
         for k, v in self.task.metrics(outcome, contexts).items():
-            out[f"eval_{k}"] = float(v.float().mean())
+            out[f"eval_{k}"] = float(v.float().nanmean())
         return out
 
     def _row(self, episodes: int, stats: dict[str, float], evaluation: dict[str, float]) -> dict:

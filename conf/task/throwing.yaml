@@ -31,3 +31,4 @@ demo_release: 0.8                # s
 # exploration: the max change (rad) a weight's std makes to its joint's desired angle, per joint
 initial_weight_std: [0.005, 0.005, 0.02, 0.15]    # ankle, knee, hip, shoulder
 initial_release_std: 0.07        # s
+far_region: [13.0, 3.0]          # targets beyond it in x and y are reported apart (eval_error_far; the paper: errors grow there)

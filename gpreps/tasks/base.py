@@ -155,7 +155,8 @@ class Task(ABC):
 
     def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """Further per-episode numbers to report (``{name: (B...,)}``; the Trainer logs the
-        mean over the evaluation contexts as ``eval_<name>``); default none."""
+        mean over the evaluation contexts as ``eval_<name>``, nan entries not counted, so a
+        metric of a region of contexts is nan outside it); default none."""
         return {}
 
     def figure(self, policy):

@@ -157,6 +157,7 @@ class ThrowingTask(Task):
         initial_weight_std: float | Sequence[float] = (0.005, 0.005, 0.02, 0.15),
         initial_release_std: float = 0.07,
         balance: str = "com",
+        far_region: Sequence[float] = (13.0, 3.0),
     ) -> None:
         super().__init__(context_names, context_low, context_high, eval_grid)
         if len(lengths) != 4 or len(masses) != 4:
@@ -198,6 +199,9 @@ class ThrowingTask(Task):
         if not (initial_release_std > 0):
             raise ConfigError(f"initial_release_std={initial_release_std!r} must be > 0")
         self.initial_weight_std = std
+        if len(far_region) != 2:
+            raise ConfigError(f"far_region={list(far_region)!r} must be [target_x, target_y]")
+        self.far_region = [float(v) for v in far_region]
         self.initial_release_std = float(initial_release_std)
         if balance not in BALANCE_MEASURES:
             raise ConfigError(f"balance={balance!r} is unknown; allowed: {list(BALANCE_MEASURES)}")
@@ -420,10 +424,17 @@ class ThrowingTask(Task):
 
     def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """``cop_excess``: the largest CoP distance outside the foot (m) of each throw;
-        ``balance_excess``: the same for the task's balance measure."""
+        ``balance_excess``: the same for the task's balance measure; ``error_far`` and
+        ``error_near``: the error (m) for targets at or beyond ``far_region`` in both x and y (the
+        paper's errors grow above [13, 3] m) and for the rest (nan for the other region)."""
+        error = self.error(outcome, contexts)
+        far = (contexts[..., 0] >= self.far_region[0]) & (contexts[..., 1] >= self.far_region[1])
+        nan = torch.full_like(error, float("nan"))
         return {
             "cop_excess": self.cop_excess(outcome).amax(-1),
             "balance_excess": self.balance_excess(outcome).amax(-1),
+            "error_far": torch.where(far.to(error.device), error, nan),
+            "error_near": torch.where(far.to(error.device), nan, error),
         }
 
     # -- forward models (GPREPS) -------------------------------------------------------

@@ -4,6 +4,7 @@ import pytest
 import torch
 
 from gpreps.data import Episode
+from gpreps.errors import ConfigError
 from gpreps.tasks.throwing import ThrowingTask, landing_x
 from gpreps.testing import check_task
 
@@ -333,3 +334,21 @@ def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
     assert "4 episodes" in out and "simulator: reward" in out
     assert out.count("model (dynamics sample_scale") == 2
     assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
+
+
+def test_region_errors_split_the_grid_at_the_far_region(task):
+    """error_far covers exactly the grid targets beyond [13, 3] m in x and y, error_near the
+    rest; their nan-means weight back to the grid's mean error."""
+    ctx = task.eval_contexts()
+    omegas = task.initial_omega()[None].expand(len(ctx), -1).to(torch.float64)
+    out = task.simulate(ctx, omegas)
+    met = task.metrics(out, ctx)
+    error = task.error(out, ctx)
+    far = [(float(x), float(y)) for (x, y), e in zip(ctx, met["error_far"]) if not torch.isnan(e)]
+    assert sorted(far) == [(15.0, 3.0), (15.0, 4.0)]  # 5 x 5 grid over [5, 15] x [0, 4]
+    assert int(torch.isnan(met["error_near"]).sum()) == 2
+    n_far = 2
+    mean = (met["error_far"].nanmean() * n_far + met["error_near"].nansum()) / len(ctx)
+    torch.testing.assert_close(mean, error.sum() / len(ctx))
+    with pytest.raises(ConfigError, match="far_region"):
+        ThrowingTask(far_region=(13.0,))
