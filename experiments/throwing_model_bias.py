@@ -36,7 +36,7 @@ def main(argv=None) -> None:
     for kv in a.set:
         key, _, value = kv.partition("=")
         OmegaConf.update(cfg, key, yaml.safe_load(value))
-    cfg.logger = OmegaConf.create({"_target_": "gpreps.logging.NullLogger"})
+    cfg.logger = OmegaConf.create({"_target_": "gpreps.loggers.NullLogger"})
     tr = build_trainer(cfg, a.run_dir)  # opens the store and the last checkpoint
     task, policy, source = tr.task, tr.policy, tr.source
     episodes = [e for e in tr.store.episodes if not e.failed]

@@ -4,7 +4,7 @@ One iteration::
 
     for each new real episode i:   s ~ mu(s), omega ~ pi(omega|s), tau = task.execute(s, omega)
                                    -> EpisodeStore (on disk before the next one starts)
-    samples = source.samples(episodes, policy, task)      # real, re-scored, or model rollouts
+    samples = source.draw(episodes, policy, task)         # real, re-scored, or model rollouts
     stats   = learner.update(policy, samples...)          # REPS dual + weighted ML, or CrKR
     evaluate the policy mean on task.eval_contexts(); log; checkpoint (atomic)
 
@@ -38,8 +38,8 @@ import torch
 
 from gpreps.data import Episode, EpisodeStore, atomic_torch_save, safe_torch_load, set_aside
 from gpreps.errors import ConfigError, StoreError, check_positive
-from gpreps.logging import Logger, NullLogger
-from gpreps.sources import SampleSource
+from gpreps.interfaces import Learner, Logger, SampleSource
+from gpreps.loggers import NullLogger
 from gpreps.tasks.base import Task
 
 log = logging.getLogger(__name__)
@@ -107,7 +107,7 @@ class Trainer:
     def __init__(
         self,
         task: Task,
-        learner,
+        learner: Learner,
         source: SampleSource,
         run_dir: str | Path = ".",
         seed: int = 0,
@@ -144,6 +144,7 @@ class Trainer:
                 f"{self.policy.omega_dim}) do not match task {type(task).__name__} "
                 f"(context {task.context_dim}, omega {task.omega_dim})"
             )
+        source.check(task)  # e.g. the forward-model nodes against the task's, before any episode
         self.iteration = 0
         self.metrics: list[dict[str, float]] = []
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -187,8 +188,7 @@ class Trainer:
         self.source.load_state_dict(state["source"])
         self.iteration = int(state["iteration"])
         self.metrics = [dict(r) for r in state["metrics"]]
-        if hasattr(self.logger, "set_purge_step"):
-            self.logger.set_purge_step(int(state["episodes"]) + 1)
+        self.logger.set_purge_step(int(state["episodes"]) + 1)
         log.info(
             "resumed %s at update %d with %d stored episodes",
             self.run_dir,
@@ -374,7 +374,7 @@ class Trainer:
         if not usable:
             raise StoreError(f"no usable (non-failed) episodes among the first {episodes}")
         gen = derive_generator(self.seed, "update", self.iteration + 1)
-        samples = self.source.samples(usable, self.policy, self.task, gen)
+        samples = self.source.draw(usable, self.policy, self.task, gen)
         keep = torch.isfinite(samples.returns)
         dropped = int((~keep).sum())
         if dropped:

@@ -100,9 +100,9 @@ def test_corrupt_checkpoint_is_a_clear_error(tmp_path):
 
 def test_gpreps_config_values_are_refused_before_any_episode(tmp_path):
     with pytest.raises(ConfigError, match="samples"):
-        make(tmp_path, "algorithm=gpreps", "algorithm.source.samples=0")
+        make(tmp_path, "algorithm=gpreps", "algorithm.source.num_samples=0")
     with pytest.raises(ConfigError, match="trajectories"):
-        make(tmp_path, "algorithm=gpreps", "algorithm.source.trajectories=0")
+        make(tmp_path, "algorithm=gpreps", "algorithm.source.num_trajectories=0")
     with pytest.raises(ConfigError, match="num_inducing"):
         make(tmp_path, "algorithm=gpreps", "model.nodes.release.gp.num_inducing=-3")
 
@@ -113,7 +113,7 @@ def test_policy_that_does_not_match_the_task_is_refused(tmp_path):
 
 
 def test_diverging_episodes_are_stored_flagged_and_not_learned_from(tmp_path):
-    from gpreps.reps import ContextualREPS
+    from gpreps.learners.reps import ContextualREPS
     from gpreps.sources import RealEpisodes
     from gpreps.tasks.cannon import CannonTask
     from gpreps.trainer import Trainer
@@ -128,9 +128,9 @@ def test_diverging_episodes_are_stored_flagged_and_not_learned_from(tmp_path):
     seen = []
 
     class Spy(RealEpisodes):
-        def samples(self, episodes, policy, task, generator):
+        def draw(self, episodes, policy, task, generator):
             seen.extend(e.index for e in episodes)
-            return super().samples(episodes, policy, task, generator)
+            return super().draw(episodes, policy, task, generator)
 
     t = Trainer(
         Diverging(),
@@ -165,10 +165,10 @@ def test_model_based_learners_learn_cannon(tmp_path, algorithm):
         tmp_path,
         f"algorithm={algorithm}",
         "trainer.max_episodes=14",
-        "algorithm.source.samples=200",
+        "algorithm.source.num_samples=200",
         *(
             [
-                "algorithm.source.trajectories=5",
+                "algorithm.source.num_trajectories=5",
                 "model.nodes.release.gp.iterations=40",
                 "model.nodes.flight.gp.iterations=40",
             ]

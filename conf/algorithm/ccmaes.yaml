@@ -1,7 +1,7 @@
 # Contextual CMA-ES (Abdolmaleki et al. 2017) on the real episodes: each update uses exactly the
 # episodes drawn from the current policy (window = episodes_per_update), as CMA-ES requires.
 learner:
-  _target_: gpreps.ccmaes.ContextualCMAES
+  _target_: gpreps.learners.ccmaes.ContextualCMAES
   mu_fraction: 0.5
   baseline_degree: 2
 source:

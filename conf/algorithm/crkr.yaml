@@ -1,6 +1,6 @@
 # Cost-regularized kernel regression (Kober et al. 2010), linear kernel as in the paper.
 learner:
-  _target_: gpreps.crkr.CrKR
+  _target_: gpreps.learners.crkr.CrKR
   lam: 0.5
 source:
   _target_: gpreps.sources.RealEpisodes

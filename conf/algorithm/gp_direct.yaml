@@ -1,13 +1,13 @@
 # GP direct: a GP on R(s, omega) from the real episodes scores M artificial samples.
 learner:
-  _target_: gpreps.reps.ContextualREPS
+  _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 1.0
   features: linear
   covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (README)
   max_entropy_loss: 1.0    # nats per update (covariance: entropy)
 source:
-  _target_: gpreps.sampler.GPDirect
-  samples: 500
+  _target_: gpreps.sources.GPDirect
+  num_samples: 500
   gp: {num_inducing: 50, approximation: fitc, iterations: 150}
 initial_episodes: 10
 episodes_per_update: 1

@@ -1,15 +1,15 @@
 # GPREPS (paper Table 1): REPS on M artificial samples x L trajectories from learned GP models.
 learner:
-  _target_: gpreps.reps.ContextualREPS
+  _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 1.0
   features: linear
   covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (README)
   max_entropy_loss: 1.0    # nats per update (covariance: entropy)
 source:
-  _target_: gpreps.sampler.ModelRollouts
+  _target_: gpreps.sources.ModelRollouts
   graph: ${model}          # conf/model/<task>.yaml
-  samples: 500             # M
-  trajectories: 20         # L
+  num_samples: 500             # M
+  num_trajectories: 20         # L
   dtype: float32
   device: cpu
 initial_episodes: 10

@@ -1,14 +1,14 @@
-# GPREPS with contextual CMA-ES (gpreps/ccmaes.py) as the upper-level learner on the M model
+# GPREPS with contextual CMA-ES (gpreps/learners/ccmaes.py) as the upper-level learner on the M model
 # samples, drawn fresh from the current policy every update, instead of REPS; the rest as gpreps.yaml.
 learner:
-  _target_: gpreps.ccmaes.ContextualCMAES
+  _target_: gpreps.learners.ccmaes.ContextualCMAES
   mu_fraction: 0.5
   baseline_degree: 2
 source:
-  _target_: gpreps.sampler.ModelRollouts
+  _target_: gpreps.sources.ModelRollouts
   graph: ${model}          # conf/model/<task>.yaml
-  samples: 500             # M
-  trajectories: 20         # L
+  num_samples: 500             # M
+  num_trajectories: 20         # L
   dtype: float32
   device: cpu
 initial_episodes: 10

@@ -1,6 +1,6 @@
 # Model-free contextual REPS on the real episodes only.
 learner:
-  _target_: gpreps.reps.ContextualREPS
+  _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 0.5
   features: linear
   covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (README)

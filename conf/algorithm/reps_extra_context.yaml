@@ -1,6 +1,6 @@
 # REPS + extra context: real outcomes re-scored with the known reward for sampled contexts.
 learner:
-  _target_: gpreps.reps.ContextualREPS
+  _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 0.5
   features: linear
   covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (README)

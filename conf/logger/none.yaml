@@ -1,1 +1,1 @@
-_target_: gpreps.logging.NullLogger
+_target_: gpreps.loggers.NullLogger

@@ -1,2 +1,2 @@
-_target_: gpreps.logging.TensorBoardLogger
+_target_: gpreps.loggers.TensorBoardLogger
 subdir: tb

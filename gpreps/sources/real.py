@@ -1,57 +1,12 @@
-"""Where the (s, omega, R) samples of a policy update come from.
-
-Every algorithm of the paper shares the Trainer's loop; they differ only in the sample source:
-
-========================  ==============================================================
-``reps``                  :class:`RealEpisodes` — the real episodes only (a recent window)
-``reps_extra_context``    :class:`ExtraContext` — real outcomes re-scored for many contexts
-``gpreps``                :class:`gpreps.sampler.ModelRollouts` — learned forward models
-``gp_direct``             :class:`gpreps.sampler.GPDirect` — a GP on R(s, omega)
-========================  ==============================================================
-
-A source must override :meth:`SampleSource.samples`; it may keep state (``state_dict``), but the
-Trainer refits anything learned from the store on resume, so most sources need none.
-"""
+"""Model-free sample sources: the real episodes, as they are or re-scored for other contexts."""
 
 from __future__ import annotations
-
-from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
 
 import torch
 
 from gpreps.data import Episode, stack_outcomes
 from gpreps.errors import ConfigError, check_positive
-from gpreps.tasks.base import Task
-
-
-@dataclass
-class SampleSet:
-    """Samples for one update: ``contexts (N, C)``, ``omegas (N, W)``, ``returns (N,)``."""
-
-    contexts: torch.Tensor
-    omegas: torch.Tensor
-    returns: torch.Tensor
-    info: dict[str, float] = field(default_factory=dict)
-
-    def __len__(self) -> int:
-        return int(self.returns.shape[0])
-
-
-class SampleSource(ABC):
-    """Base class. Must override ``samples``; may override ``state_dict``/``load_state_dict``."""
-
-    @abstractmethod
-    def samples(
-        self, episodes: list[Episode], policy, task: Task, generator: torch.Generator
-    ) -> SampleSet:
-        """Build the update's sample set from the usable real ``episodes`` and the ``policy``."""
-
-    def state_dict(self) -> dict:
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:  # noqa: B027 - optional hook
-        pass
+from gpreps.interfaces import SampleSet, SampleSource
 
 
 class RealEpisodes(SampleSource):
@@ -65,7 +20,7 @@ class RealEpisodes(SampleSource):
     def recent(self, episodes: list[Episode]) -> list[Episode]:
         return episodes[-self.window :] if self.window else list(episodes)
 
-    def samples(self, episodes, policy, task, generator) -> SampleSet:
+    def draw(self, episodes, policy, task, generator) -> SampleSet:
         recent = self.recent(episodes)
         return SampleSet(
             contexts=torch.stack([e.context for e in recent]),
@@ -88,12 +43,15 @@ class ExtraContext(RealEpisodes):
         check_positive("algorithm.source.contexts_per_episode", contexts_per_episode)
         self.contexts_per_episode = int(contexts_per_episode)
 
-    def samples(self, episodes, policy, task, generator) -> SampleSet:
+    def draw(self, episodes, policy, task, generator) -> SampleSet:
         if task.outcome_depends_on_context:
             raise ConfigError(
                 f"algorithm reps_extra_context needs an outcome that does not depend on the "
                 f"context, but task {type(task).__name__} has outcome_depends_on_context=True"
             )
+
+    def draw(self, episodes, policy, task, generator) -> SampleSet:
+        self.check(task)
         recent = self.recent(episodes)
         n, k = len(recent), self.contexts_per_episode
         outcome = stack_outcomes(recent)

@@ -1,17 +1,13 @@
-"""Loggers: a small protocol, TensorBoard and a no-op. Every artefact goes under the run dir."""
+"""Loggers (the :class:`gpreps.interfaces.Logger` protocol): TensorBoard and a no-op. Every
+artefact goes under the run dir."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol
 
+from gpreps.interfaces import Logger
 
-class Logger(Protocol):
-    def log_scalars(self, step: int, scalars: dict[str, float]) -> None: ...
-
-    def log_figure(self, step: int, tag: str, figure) -> None: ...
-
-    def close(self) -> None: ...
+__all__ = ["Logger", "NullLogger", "TensorBoardLogger"]
 
 
 class NullLogger:
@@ -24,6 +20,9 @@ class NullLogger:
         pass
 
     def log_figure(self, step: int, tag: str, figure) -> None:
+        pass
+
+    def set_purge_step(self, step: int | None) -> None:
         pass
 
     def close(self) -> None:

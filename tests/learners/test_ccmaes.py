@@ -1,4 +1,4 @@
-"""Tests of contextual CMA-ES (Abdolmaleki et al. 2017), `gpreps.ccmaes`.
+"""Tests of contextual CMA-ES (Abdolmaleki et al. 2017), `gpreps.learners.ccmaes`.
 
 Independent reference: the `cmaes` package (CyberAgent's CMA-ES). Without a context (C = 0)
 contextual CMA-ES is plain CMA-ES, so one generation from the same mean, step size, covariance
@@ -17,7 +17,7 @@ import torch
 from cmaes import CMA
 
 from gpreps.bench.contextual import ContextualProblem, evaluation_contexts
-from gpreps.ccmaes import ContextualCMAES, cmaes_constants
+from gpreps.learners.ccmaes import ContextualCMAES, cmaes_constants
 from gpreps.errors import ConfigError, ShapeError
 from gpreps.policies.upper import LinearGaussianPolicy
 from tests.toy_problem import TARGET_A, TARGET_B, toy_returns

@@ -24,10 +24,10 @@ import torch
 from scipy.optimize import linprog, minimize
 from scipy.special import logsumexp
 
-import gpreps.reps as reps_module
+import gpreps.learners.reps as reps_module
 from gpreps.errors import ConfigError, ShapeError
 from gpreps.policies.upper import LinearGaussianPolicy
-from gpreps.reps import ContextFeatures, ContextualREPS, DualResult, solve_dual
+from gpreps.learners.reps import ContextFeatures, ContextualREPS, DualResult, solve_dual
 from tests.toy_problem import TARGET_A, TARGET_B, toy_returns
 
 DT = torch.float64
@@ -278,7 +278,7 @@ def test_failed_dual_keeps_the_policy(monkeypatch, caplog):
     before = policy.state_dict()
     s = torch.rand(50, 1, dtype=DT)
     om = policy.sample(s, generator=torch.Generator().manual_seed(1))
-    with caplog.at_level(logging.WARNING, logger="gpreps.reps"):
+    with caplog.at_level(logging.WARNING, logger="gpreps.learners.reps"):
         stats = learner.update(policy, s, om, toy_returns(s, om))
     assert stats["dual_success"] == 0.0
     assert "forced" in caplog.text

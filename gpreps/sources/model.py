@@ -12,7 +12,7 @@ trajectory ``l`` of sample ``j``; see docs/shapes.md). A trajectory whose predic
 non-finite is dropped from its sample's mean and counted (``dropped_trajectories``); a sample with
 no finite trajectory gets a non-finite R, which the Trainer drops from the update.
 
-Symbols: M = ``samples``, L = ``trajectories``, C context dim, W omega dim.
+Symbols: M = ``num_samples``, L = ``num_trajectories``, C context dim, W omega dim.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import torch
 
 from gpreps.errors import ConfigError, check_positive
 from gpreps.models.graph import ForwardModelGraph
-from gpreps.sources import SampleSet, SampleSource
+from gpreps.interfaces import SampleSet, SampleSource
 
 log = logging.getLogger(__name__)
 
@@ -73,9 +73,9 @@ class ModelRollouts(SampleSource):
 
     Args:
         graph: the forward-model graph (from ``conf/model/<task>.yaml``).
-        samples: M artificial (context, omega) samples per update.
-        trajectories: L sampled trajectories per sample.
-        contexts: mu-hat (``TaskContexts`` by default).
+        num_samples: M artificial (context, omega) samples per update.
+        num_trajectories: L sampled trajectories per sample.
+        context_model: mu-hat (``TaskContexts`` by default).
         dtype: roll-out precision (models are fitted in float64 and cast once).
         device: where the roll-out runs (``cuda`` where a GPU exists).
     """
@@ -83,26 +83,26 @@ class ModelRollouts(SampleSource):
     def __init__(
         self,
         graph: ForwardModelGraph,
-        samples: int = 500,
-        trajectories: int = 20,
-        contexts=None,
+        num_samples: int = 500,
+        num_trajectories: int = 20,
+        context_model=None,
         dtype: str = "float32",
         device: str = "cpu",
     ) -> None:
-        check_positive("algorithm.source.samples (M)", samples)
-        check_positive("algorithm.source.trajectories (L)", trajectories)
+        check_positive("algorithm.source.num_samples (M)", num_samples)
+        check_positive("algorithm.source.num_trajectories (L)", num_trajectories)
         self.graph = graph
-        self.M, self.L = int(samples), int(trajectories)
-        self.contexts = contexts if contexts is not None else TaskContexts()
+        self.M, self.L = int(num_samples), int(num_trajectories)
+        self.context_model = context_model if context_model is not None else TaskContexts()
         self.dtype = _dtype(dtype)
         self.device = torch.device(device)
 
-    def samples(self, episodes, policy, task, generator) -> SampleSet:
+    def draw(self, episodes, policy, task, generator) -> SampleSet:
         t0 = time.perf_counter()
         self.graph.fit(task, episodes)
         t_fit = time.perf_counter() - t0
-        self.contexts.fit(torch.stack([e.context for e in episodes]), task)
-        contexts = self.contexts.sample(self.M, generator)
+        self.context_model.fit(torch.stack([e.context for e in episodes]), task)
+        contexts = self.context_model.sample(self.M, generator)
         with torch.no_grad():
             omegas = policy.sample(contexts, generator).to(torch.float64)
             returns, dropped = self.expected_returns(task, contexts, omegas, generator)
@@ -141,18 +141,20 @@ class GPDirect(SampleSource):
     """GP direct: one GP learns R(s, omega) from the real episodes; it scores M samples.
 
     Args:
-        samples: M artificial samples per update.
+        num_samples: M artificial samples per update.
         gp: keyword arguments of :class:`gpreps.models.sparse_gp.SparseGP`.
-        contexts: mu-hat (``TaskContexts`` by default).
+        context_model: mu-hat (``TaskContexts`` by default).
     """
 
-    def __init__(self, samples: int = 500, gp: Mapping | None = None, contexts=None) -> None:
-        check_positive("algorithm.source.samples (M)", samples)
-        self.M = int(samples)
+    def __init__(
+        self, num_samples: int = 500, gp: Mapping | None = None, context_model=None
+    ) -> None:
+        check_positive("algorithm.source.num_samples (M)", num_samples)
+        self.M = int(num_samples)
         self.gp_kwargs = dict(gp or {})
-        self.contexts = contexts if contexts is not None else TaskContexts()
+        self.context_model = context_model if context_model is not None else TaskContexts()
 
-    def samples(self, episodes, policy, task, generator) -> SampleSet:
+    def draw(self, episodes, policy, task, generator) -> SampleSet:
         from gpreps.models.sparse_gp import SparseGP
 
         X = torch.cat(
@@ -161,8 +163,8 @@ class GPDirect(SampleSource):
         ).to(torch.float64)
         y = torch.tensor([[e.reward] for e in episodes], dtype=torch.float64)
         gp = SparseGP(name="reward", **self.gp_kwargs).fit(X, y)
-        self.contexts.fit(X[:, : task.context_dim], task)
-        contexts = self.contexts.sample(self.M, generator)
+        self.context_model.fit(X[:, : task.context_dim], task)
+        contexts = self.context_model.sample(self.M, generator)
         with torch.no_grad():
             omegas = policy.sample(contexts, generator).to(torch.float64)
             mean, _ = gp.predict(torch.cat([contexts, omegas], -1))

@@ -4,7 +4,7 @@ import torch
 
 from gpreps.data import Episode
 from gpreps.models.graph import ForwardModelGraph, GPNode, KnownNode
-from gpreps.sampler import GaussianContexts, ModelRollouts
+from gpreps.sources import GaussianContexts, ModelRollouts
 from gpreps.tasks.cannon import CannonTask
 
 
@@ -41,7 +41,7 @@ def episodes(task, n=8, seed=0):
 def test_known_nodes_reproduce_the_true_expected_reward():
     task = CannonTask(angle_noise=0.0, speed_noise=0.0)
     graph = ForwardModelGraph({"release": TrueRelease(task), "flight": TrueFlight(task)})
-    src = ModelRollouts(graph, samples=6, trajectories=3, dtype="float64")
+    src = ModelRollouts(graph, num_samples=6, num_trajectories=3, dtype="float64")
     g = torch.Generator().manual_seed(1)
     contexts = task.sample_contexts(6, g)
     omegas = task.initial_policy().sample(contexts, g)
@@ -60,10 +60,10 @@ def test_rollout_shapes_and_seeded_repeat():
         }
     )
     eps = episodes(task)
-    src = ModelRollouts(graph, samples=7, trajectories=4)
+    src = ModelRollouts(graph, num_samples=7, num_trajectories=4)
     policy = task.initial_policy()
-    a = src.samples(eps, policy, task, torch.Generator().manual_seed(3))
-    b = src.samples(eps, policy, task, torch.Generator().manual_seed(3))
+    a = src.draw(eps, policy, task, torch.Generator().manual_seed(3))
+    b = src.draw(eps, policy, task, torch.Generator().manual_seed(3))
     assert a.contexts.shape == (7, 2) and a.omegas.shape == (7, 2) and a.returns.shape == (7,)
     torch.testing.assert_close(a.returns, b.returns)
     out = task.rollout(
@@ -86,7 +86,7 @@ def test_non_finite_trajectories_are_dropped_and_counted():
             return torch.where(X[..., :1] > 2.0, torch.full_like(y, float("nan")), y)
 
     graph = ForwardModelGraph({"release": TrueRelease(task), "flight": Exploding(task)})
-    src = ModelRollouts(graph, samples=4, trajectories=2, dtype="float64")
+    src = ModelRollouts(graph, num_samples=4, num_trajectories=2, dtype="float64")
     contexts = torch.tensor([[4.0, 0.0]] * 4, dtype=torch.float64)
     omegas = torch.tensor([[0.6, 2.0], [0.6, 2.0], [0.6, 9.0], [0.6, 9.0]], dtype=torch.float64)
     returns, dropped = src.expected_returns(task, contexts, omegas, torch.Generator())

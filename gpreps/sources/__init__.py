@@ -1,0 +1,32 @@
+"""Where the (s, omega, R) samples of a policy update come from.
+
+Every algorithm of the paper shares the Trainer's loop; they differ only in the sample source:
+
+========================  ==============================================================
+``reps``                  :class:`RealEpisodes` (``real.py``): the real episodes (a window)
+``reps_extra_context``    :class:`ExtraContext` (``real.py``): real outcomes re-scored for
+                          many contexts
+``gpreps``                :class:`ModelRollouts` (``model.py``): trajectories sampled
+                          through the learned forward models
+``gp_direct``             :class:`GPDirect` (``model.py``): a GP on R(s, omega)
+========================  ==============================================================
+
+A source subclasses :class:`gpreps.interfaces.SampleSource` and overrides ``draw``; it may keep
+state (``state_dict``), but the Trainer refits anything learned from the store on resume, so
+most sources need none.
+"""
+
+from gpreps.interfaces import SampleSet, SampleSource
+from gpreps.sources.model import GaussianContexts, GPDirect, ModelRollouts, TaskContexts
+from gpreps.sources.real import ExtraContext, RealEpisodes
+
+__all__ = [
+    "ExtraContext",
+    "GPDirect",
+    "GaussianContexts",
+    "ModelRollouts",
+    "RealEpisodes",
+    "SampleSet",
+    "SampleSource",
+    "TaskContexts",
+]
