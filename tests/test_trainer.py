@@ -8,7 +8,7 @@ from hydra import compose, initialize_config_dir
 
 from gpreps.cli import build_trainer
 from gpreps.errors import ConfigError, StoreError
-from gpreps.trainer import load_policy
+from gpreps.trainer import Trainer, load_policy
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 
@@ -191,3 +191,17 @@ def test_num_threads_sets_torch_threads(tmp_path):
         assert torch.get_num_threads() == 1
     finally:
         torch.set_num_threads(before)
+
+
+def test_extra_context_on_a_context_dependent_task_fails_before_any_episode(tmp_path):
+    """ExtraContext.check runs when the Trainer is built: nothing is written."""
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import ExtraContext
+    from gpreps.tasks.cannon import CannonTask
+
+    class Dependent(CannonTask):
+        outcome_depends_on_context = True
+
+    with pytest.raises(ConfigError, match="outcome_depends_on_context=True"):
+        Trainer(Dependent(), ContextualREPS(), ExtraContext(), tmp_path / "run")
+    assert not (tmp_path / "run").exists()

@@ -24,10 +24,10 @@ the score after the last update with at most the given number of evaluations.
 
 Learners: ``reps-<covariance>`` is `gpreps.learners.reps.ContextualREPS` (linear context features,
 ``--epsilon``) with that covariance fit (``ml`` the textbook one, ``old_mean``, ``entropy`` with
-``--max-entropy-loss``); ``ccmaes`` is `gpreps.learners.ccmaes.ContextualCMAES`; ``crkr`` is
-`gpreps.learners.crkr.CrKR`. With ``--bolero PATH`` (a bolero checkout whose one Cython module is built,
-see ../shared/PEERS.md), ``bolero-creps`` and ``bolero-ccmaes`` run bolero's C-REPS and C-CMA-ES
-on the same problems, seeds and test contexts, as a reference beside ours.
+``--max-entropy-loss``); ``ccmaes`` is `gpreps.learners.ccmaes.ContextualCMAES`; ``crkr``
+is `gpreps.learners.crkr.CrKR`. With ``--bolero PATH`` (a bolero checkout whose one Cython
+module is built, see ../shared/PEERS.md), ``bolero-creps`` and ``bolero-ccmaes`` run bolero's
+C-REPS and C-CMA-ES on the same problems, seeds and test contexts, as a reference beside ours.
 """
 
 from __future__ import annotations
@@ -44,11 +44,11 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from gpreps.errors import ConfigError
 from gpreps.learners.ccmaes import ContextualCMAES
 from gpreps.learners.crkr import CrKR
-from gpreps.errors import ConfigError
-from gpreps.policies.upper import COVARIANCE_FITS, LinearGaussianPolicy
 from gpreps.learners.reps import ContextualREPS
+from gpreps.policies.upper import COVARIANCE_FITS, LinearGaussianPolicy
 
 __all__ = ["PROBLEMS", "ContextualProblem", "main", "run_learner"]
 

@@ -24,8 +24,8 @@ from collections.abc import Mapping
 import torch
 
 from gpreps.errors import ConfigError, check_positive
-from gpreps.models.graph import ForwardModelGraph
 from gpreps.interfaces import SampleSet, SampleSource
+from gpreps.models.graph import ForwardModelGraph
 
 log = logging.getLogger(__name__)
 

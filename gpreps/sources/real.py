@@ -43,7 +43,7 @@ class ExtraContext(RealEpisodes):
         check_positive("algorithm.source.contexts_per_episode", contexts_per_episode)
         self.contexts_per_episode = int(contexts_per_episode)
 
-    def draw(self, episodes, policy, task, generator) -> SampleSet:
+    def check(self, task) -> None:
         if task.outcome_depends_on_context:
             raise ConfigError(
                 f"algorithm reps_extra_context needs an outcome that does not depend on the "

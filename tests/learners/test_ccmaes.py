@@ -17,8 +17,8 @@ import torch
 from cmaes import CMA
 
 from gpreps.bench.contextual import ContextualProblem, evaluation_contexts
-from gpreps.learners.ccmaes import ContextualCMAES, cmaes_constants
 from gpreps.errors import ConfigError, ShapeError
+from gpreps.learners.ccmaes import ContextualCMAES, cmaes_constants
 from gpreps.policies.upper import LinearGaussianPolicy
 from tests.toy_problem import TARGET_A, TARGET_B, toy_returns
 

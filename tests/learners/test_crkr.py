@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from gpreps.learners.crkr import CrKR, CrKRPolicy, costs_from_returns
 from gpreps.errors import ConfigError, ShapeError
+from gpreps.learners.crkr import CrKR, CrKRPolicy, costs_from_returns
 from gpreps.policies.upper import LinearGaussianPolicy
 from tests.toy_problem import TARGET_A, TARGET_B, toy_returns
 

@@ -26,8 +26,8 @@ from scipy.special import logsumexp
 
 import gpreps.learners.reps as reps_module
 from gpreps.errors import ConfigError, ShapeError
-from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.learners.reps import ContextFeatures, ContextualREPS, DualResult, solve_dual
+from gpreps.policies.upper import LinearGaussianPolicy
 from tests.toy_problem import TARGET_A, TARGET_B, toy_returns
 
 DT = torch.float64
