@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import argparse
-from types import SimpleNamespace
 
 import torch
 from hydra import compose, initialize_config_dir
@@ -33,12 +32,7 @@ def compose_cfg(overrides: list[str]):
 
 
 def terms(task, outcome, contexts) -> dict[str, torch.Tensor]:
-    return {
-        "error": task.error(outcome, contexts),
-        "balance": task.fall_penalty * task.balance_violation(outcome).sum(-1),
-        "energy": task.energy_cost * task.energy(outcome),
-        "reward": task.reward(outcome, contexts),
-    }
+    return {**task.reward_terms(outcome, contexts), "reward": task.reward(outcome, contexts)}
 
 
 def exploration(std: float, n: int = 200) -> None:
@@ -68,17 +62,15 @@ def fidelity(std: float, scale: float, train: int = 10, test: int = 100, L: int 
     policy = task.initial_policy()
     g = torch.Generator().manual_seed(1)
     c = task.sample_contexts(train, g)
-    out = task.simulate(c, policy.sample(c, g))
-    graph.fit(
-        task, [SimpleNamespace(outcome={k: v[i] for k, v in out.items()}) for i in range(train)]
-    )
+    w_train = policy.sample(c, g)
+    out = task.simulate(c, w_train)
+    graph.fit(task.training_data(c, w_train, out))
     graph.to(dtype=torch.float64)
     c = task.sample_contexts(test, g)
     w = policy.sample(c, g)
     truth = task.simulate(c, w)
     if scale == 1.0:
-        new = [SimpleNamespace(outcome={k: v[i] for k, v in truth.items()}) for i in range(test)]
-        X, Y = task.node_data("dynamics", new)
+        X, Y = task.node_data("dynamics", c, w, truth)
         mean, _ = graph["dynamics"].predict(X)
         change = Y - X[:, :8]
         nmse = ((mean - Y) ** 2).mean(0) / change.var(0)

@@ -17,10 +17,10 @@ from __future__ import annotations
 import argparse
 
 import torch
-import yaml
 from omegaconf import OmegaConf
 
 from gpreps.cli import build_trainer
+from gpreps.data import stack_outcomes
 from gpreps.tasks.throwing import landing_x
 
 
@@ -33,14 +33,18 @@ def main(argv=None) -> None:
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     cfg = OmegaConf.load(f"{a.run_dir}/.hydra/config.yaml")
-    for kv in a.set:
-        key, _, value = kv.partition("=")
-        OmegaConf.update(cfg, key, yaml.safe_load(value))
+    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(a.set))
     cfg.logger = OmegaConf.create({"_target_": "gpreps.loggers.NullLogger"})
     tr = build_trainer(cfg, a.run_dir)  # opens the store and the last checkpoint
     task, policy, source = tr.task, tr.policy, tr.source
     episodes = [e for e in tr.store.episodes if not e.failed]
-    source.graph.fit(task, episodes)
+    source.graph.fit(
+        task.training_data(
+            torch.stack([e.context for e in episodes]),
+            torch.stack([e.omega for e in episodes]),
+            stack_outcomes(episodes),
+        )
+    )
     c = task.eval_contexts()
     om = policy.mean(c).to(torch.float64)
     true = task.simulate(c, om)
@@ -48,7 +52,7 @@ def main(argv=None) -> None:
     cl = c[:, None].expand(-1, L, -1)
     print(f"{a.run_dir}: {len(episodes)} episodes, policy mean on {len(c)} grid targets")
     x = landing_x(true["ball"])
-    pen_true = task.fall_penalty * task.balance_violation(true).sum(-1).mean()
+    pen_true = task.reward_terms(true, c)["balance"].mean()
     print(
         f"  simulator: reward {float(task.reward(true, c).mean()):.2f}, error "
         f"{float(task.error(true, c).mean()):.2f} m, landing x {float(x.min()):.2f} .. "
@@ -64,7 +68,7 @@ def main(argv=None) -> None:
         reward = task.reward(p, cl).mean(-1)
         corr = float(torch.corrcoef(torch.stack([reward, task.reward(true, c)]))[0, 1])
         dx = landing_x(p["ball"]).nanmean(-1) - landing_x(true["ball"])
-        pen = task.fall_penalty * task.balance_violation(p).sum(-1).mean(-1)
+        pen = task.reward_terms(p, cl)["balance"].mean(-1)
         err = float(task.error(p, cl).mean())
         print(
             f"  model (dynamics sample_scale {scale}): reward {float(reward.mean()):.2f} (corr "

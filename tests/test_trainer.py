@@ -107,6 +107,49 @@ def test_gpreps_config_values_are_refused_before_any_episode(tmp_path):
         make(tmp_path, "algorithm=gpreps", "model.nodes.release.gp.num_inducing=-3")
 
 
+def test_model_nodes_that_do_not_match_the_task_fail_before_any_episode(tmp_path):
+    """A node the cannon's rollout does not use (or one it lacks) in conf/model/: one line
+    naming both lists, and nothing written."""
+    with pytest.raises(ConfigError) as err:
+        make(
+            tmp_path, "algorithm=gpreps", "+model.nodes.drag={_target_: gpreps.models.graph.GPNode}"
+        )
+    msg = str(err.value)
+    assert "\n" not in msg
+    assert "['drag', 'flight', 'release']" in msg and "['flight', 'release']" in msg
+    with pytest.raises(ConfigError, match=r"has nodes \['release'\].*uses \['flight', 'release'\]"):
+        make(tmp_path, "algorithm=gpreps", "~model.nodes.flight")
+    assert not (tmp_path / "run").exists()
+
+
+def test_gpreps_on_a_model_free_task_fails_before_any_episode(tmp_path):
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.models.graph import ForwardModelGraph
+    from gpreps.policies.upper import LinearGaussianPolicy
+    from gpreps.sources import ModelRollouts
+    from gpreps.tasks.base import Task
+
+    class ModelFree(Task):
+        omega_dim = 1
+
+        def __init__(self):
+            super().__init__(["s"], [0.0], [1.0])
+
+        def initial_policy(self):
+            return LinearGaussianPolicy.isotropic(torch.zeros(1), 1.0, context_dim=1)
+
+        def reward(self, outcome, contexts):
+            return -outcome["y"]
+
+        def error(self, outcome, contexts):
+            return outcome["y"]
+
+    task = ModelFree()
+    with pytest.raises(ConfigError, match="needs a ModelBasedTask"):
+        Trainer(task, ContextualREPS(), ModelRollouts(ForwardModelGraph({})), tmp_path / "r")
+    assert not (tmp_path / "r").exists()
+
+
 def test_policy_that_does_not_match_the_task_is_refused(tmp_path):
     with pytest.raises(Exception, match="shape|dimension"):
         make(tmp_path, "task.initial_mean=[0.6,6.0,1.0]", "task.initial_std=[0.1,1.0,1.0]")

@@ -8,8 +8,11 @@ release ``x(t_r) -> b_0`` and ball flight ``b_t -> b_{t+1}``; for the cannon rel
 Who does what:
 
 - the **YAML** (``conf/model/<task>.yaml``) says which node types and hyper-parameters;
-- the **task** says what each node learns from (``Task.node_data(name, episodes) -> (X, Y)``) and
-  how nodes chain into a trajectory (``Task.rollout(graph, contexts, omegas, L, generator)``);
+- the **task** (a :class:`gpreps.tasks.base.ModelBasedTask`) names its nodes (``model_nodes``),
+  says what each learns from (``node_data``) and how they chain into a trajectory
+  (``rollout(graph, contexts, omegas, L, generator)``);
+- the **sample source** (:class:`gpreps.sources.ModelRollouts`) hands the graph the task's
+  training data (``graph.fit(task.training_data(...))``): the graph never calls the task;
 - a **node** learns ``X (N, d) -> Y (N, D)`` and samples ``Y`` for batched ``X (B..., d)``.
 
 Add a node type by subclassing :class:`Node` (must override ``fit`` and ``predict``; may
@@ -46,10 +49,6 @@ class Node(ABC):
         """One draw of Y per row of X given standard normals ``noise (B..., D)``."""
         mean, var = self.predict(X)
         return mean + var.sqrt() * noise
-
-    @property
-    def output_dim(self) -> int:
-        raise NotImplementedError
 
     def to(self, dtype: torch.dtype | None = None, device=None) -> Node:
         """Cast what prediction needs (called once per rollout, not per step)."""
@@ -121,12 +120,6 @@ class GPNode(Node):
         self._cache = None
         self._workspace = None
         self._D = None
-
-    @property
-    def output_dim(self) -> int:
-        if self._D is None:
-            raise ModelFitError(f"node {self.name!r} is used before it was fitted")
-        return self._D
 
     def _base(self, X: torch.Tensor) -> torch.Tensor:
         idx = self.delta_dims if self.delta_dims is not None else list(range(self._D))
@@ -201,10 +194,20 @@ class ForwardModelGraph:
                 f"the forward-model graph has no node {name!r}; it has {sorted(self.nodes)}"
             ) from None
 
-    def fit(self, task, episodes) -> ForwardModelGraph:
-        """Fit every node on ``task.node_data(name, episodes)``."""
+    def check(self, names, owner: str = "the task") -> None:
+        """ConfigError unless the graph's nodes are exactly ``names`` (the task's
+        ``model_nodes``)."""
+        if set(self.nodes) != set(names):
+            raise ConfigError(
+                f"the forward-model graph (conf/model/) has nodes {sorted(self.nodes)}, but "
+                f"{owner} uses {sorted(names)}"
+            )
+
+    def fit(self, data: Mapping[str, tuple[torch.Tensor, torch.Tensor]]) -> ForwardModelGraph:
+        """Fit every node on its ``data[name] = (X (N, d), Y (N, D))``."""
+        self.check(data.keys(), "the training data")
         for name, node in self.nodes.items():
-            X, Y = task.node_data(name, episodes)
+            X, Y = data[name]
             finite = torch.isfinite(X).all(-1) & torch.isfinite(Y).all(-1)
             if not bool(finite.all()):
                 log.warning("node %s: dropping %d non-finite rows", name, int((~finite).sum()))

@@ -6,7 +6,7 @@ terms, saturated at the joint torque limits:
 
 .. math::
 
-    u = \mathrm{clamp}\big(K_p (q_d - q) + K_d (\dot q_d - \dot q) + K_a \ddot q_d + u_{ff},
+    u = \mathrm{clamp}\big(K_p (q_d - q) + K_d (\dot q_d - \dot q) + u_{ff},
     \; -u_{max}, \; u_{max}\big)
 
 ``u_ff`` is supplied by the caller (e.g. gravity compensation
@@ -19,7 +19,7 @@ Symbols
 ``n``       number of joints
 ``B...``    any leading batch shape
 ``q, qd``   measured joint positions / velocities ``(B..., n)``
-``q_des``   desired positions ``(B..., n)``; ``qd_des``, ``qdd_des`` rates
+``q_des``   desired positions ``(B..., n)``; ``qd_des`` velocities
 ``u``       joint torques ``(B..., n)``
 ==========  ==================================================================
 """
@@ -52,8 +52,6 @@ class PDController:
         kp: proportional gains ``(n,)`` or a scalar [N m / rad], >= 0.
         kd: derivative gains ``(n,)`` or a scalar [N m s / rad], >= 0.
         torque_limit: symmetric torque limits ``(n,)`` or a scalar [N m], > 0 (``inf`` = none).
-        ka: optional acceleration feed-forward gains ``(n,)`` (a diagonal inertia estimate);
-            ``qdd_des`` is ignored without it.
 
     Gains live on the CPU in float64; :meth:`__call__` computes in the dtype and device of
     ``q``.
@@ -64,15 +62,12 @@ class PDController:
         kp: float | Sequence[float] | Tensor,
         kd: float | Sequence[float] | Tensor,
         torque_limit: float | Sequence[float] | Tensor = float("inf"),
-        ka: float | Sequence[float] | Tensor | None = None,
     ) -> None:
         gains = {
             "kp": _gain("kp", kp),
             "kd": _gain("kd", kd),
             "torque_limit": _gain("torque_limit", torque_limit),
         }
-        if ka is not None:
-            gains["ka"] = _gain("ka", ka)
         sizes = {name: t.numel() for name, t in gains.items() if t.dim() == 1}
         if len(set(sizes.values())) > 1:
             raise ConfigError(f"gain vectors have different lengths: {sizes!r}")
@@ -81,7 +76,7 @@ class PDController:
         n = next(iter(sizes.values()), None)
         self.n = n
         self.kp, self.kd = gains["kp"], gains["kd"]
-        self.torque_limit, self.ka = gains["torque_limit"], gains.get("ka")
+        self.torque_limit = gains["torque_limit"]
 
     def _check(self, name: str, x: Tensor) -> None:
         if not isinstance(x, Tensor) or x.dim() < 1:
@@ -95,7 +90,6 @@ class PDController:
         qd: Tensor,
         q_des: Tensor,
         qd_des: Tensor | None = None,
-        qdd_des: Tensor | None = None,
         feedforward: Tensor | None = None,
     ) -> Tensor:
         """Torques ``u (B..., n)`` for the measured and desired states (all ``(B..., n)``,
@@ -110,9 +104,6 @@ class PDController:
         else:
             self._check("qd_des", qd_des)
             u = u + self.kd.to(**o) * (qd_des - qd)
-        if qdd_des is not None and self.ka is not None:
-            self._check("qdd_des", qdd_des)
-            u = u + self.ka.to(**o) * qdd_des
         if feedforward is not None:
             self._check("feedforward", feedforward)
             u = u + feedforward

@@ -9,7 +9,7 @@ Conventions
 -----------
 * Frame: ``x`` forward (horizontal), ``y`` up; angles and torques counter-clockwise positive
   (rotation about ``+z`` = out of the page). This is the frame of a URDF chain with revolute
-  joints about ``z`` (see :mod:`gpreps.sim.urdf`).
+  joints about ``z`` (``tests/sim/urdf.py`` writes one; PyBullet checks this module against it).
 * ``q`` are *relative* joint angles; the absolute angle of link ``i`` from the vertical is
   ``theta_i = q_1 + ... + q_i``; ``q = 0`` is the chain standing straight up. Link ``i``
   points along ``u_i = (-sin theta_i, cos theta_i)``, so a positive ``q_1`` leans the chain

@@ -2,7 +2,7 @@
 
 For one update::
 
-    fit the forward-model graph on the real episodes         (Task.node_data per node)
+    fit the forward-model graph on the real episodes         (task.training_data: node_data)
     s_j ~ mu-hat(s),  omega_j ~ pi(omega | s_j)               j = 1..M
     tau_jl ~ p-hat(tau | s_j, omega_j)                        l = 1..L   (Task.rollout, batched)
     R_j = mean_l r(tau_jl, s_j)                               (Task.reward, batched)
@@ -23,9 +23,11 @@ from collections.abc import Mapping
 
 import torch
 
+from gpreps.data import stack_outcomes
 from gpreps.errors import ConfigError, check_positive
 from gpreps.interfaces import SampleSet, SampleSource
 from gpreps.models.graph import ForwardModelGraph
+from gpreps.tasks.base import ModelBasedTask
 
 log = logging.getLogger(__name__)
 
@@ -97,9 +99,23 @@ class ModelRollouts(SampleSource):
         self.dtype = _dtype(dtype)
         self.device = torch.device(device)
 
+    def check(self, task) -> None:
+        if not isinstance(task, ModelBasedTask):
+            raise ConfigError(
+                f"algorithm gpreps needs a ModelBasedTask (model_nodes, node_data, rollout), but "
+                f"task {type(task).__name__} is a model-free Task"
+            )
+        self.graph.check(task.model_nodes, f"task {type(task).__name__}'s rollout (model_nodes)")
+
     def draw(self, episodes, policy, task, generator) -> SampleSet:
         t0 = time.perf_counter()
-        self.graph.fit(task, episodes)
+        self.graph.fit(
+            task.training_data(
+                torch.stack([e.context for e in episodes]),
+                torch.stack([e.omega for e in episodes]),
+                stack_outcomes(episodes),
+            )
+        )
         t_fit = time.perf_counter() - t0
         self.context_model.fit(torch.stack([e.context for e in episodes]), task)
         contexts = self.context_model.sample(self.M, generator)

@@ -1,6 +1,7 @@
 """The Task contract: the "real system" a policy is learned for.
 
-A task is one file plus one YAML (``conf/task/<name>.yaml``, every constant there). Subclasses
+A task is one file plus one YAML (``conf/task/<name>.yaml``, every constant there). Subclasses of
+:class:`Task` (all the model-free learners need)
 
 must override:
     ``omega_dim`` (property), ``initial_policy()``, ``simulate(contexts, omegas, generator)``
@@ -10,8 +11,19 @@ may override:
     ``execute`` (one real episode; default: ``simulate`` with a batch of one),
     ``flags`` (task flags such as ``fell``), ``metrics`` (further per-episode numbers),
     ``sample_contexts`` (default: uniform in the box),
-    ``eval_contexts`` (default: a grid over the box), ``model_graph`` (the decomposed forward
-    model GPREPS learns), ``outcome_depends_on_context`` (False allows REPS + extra context).
+    ``eval_contexts`` (default: a grid over the box), ``outcome_depends_on_context`` (False
+    allows REPS + extra context).
+
+A task GPREPS can learn forward models of subclasses :class:`ModelBasedTask` and also
+
+must set and override:
+    ``model_nodes`` (the node names its rollout uses; ``conf/model/<task>.yaml`` defines
+    exactly these), ``node_data(name, contexts, omegas, outcome)`` (what each node learns
+    from), ``rollout(graph, contexts, omegas, L, generator)`` (how the nodes chain into
+    predicted outcomes).
+
+The contract is one-way: a task never sees the episode store; the sample source stacks the real
+episodes into tensors and hands them to ``node_data``.
 
 Shapes (see docs/shapes.md): ``contexts: (B..., C)``, ``omegas: (B..., W)``; an outcome is a dict of
 tensors with the same leading ``B...``; ``reward``/``error`` return ``(B...,)``.
@@ -75,10 +87,6 @@ class Task(ABC):
     @abstractmethod
     def omega_dim(self) -> int:
         """W, the size of the lower-level policy parameter vector."""
-
-    @property
-    def omega_names(self) -> list[str]:
-        return [f"omega_{i}" for i in range(self.omega_dim)]
 
     # -- contexts ------------------------------------------------------------------------
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
@@ -163,10 +171,37 @@ class Task(ABC):
         """A figure of the policy's behaviour for the logs (default: none)."""
         return None
 
-    # -- models (GPREPS) -----------------------------------------------------------------
-    def model_graph(self, **kwargs):
-        """The decomposed forward model GPREPS learns for this task (see gpreps.models.graph)."""
-        raise NotImplementedError(f"{type(self).__name__} declares no forward-model graph")
+
+class ModelBasedTask(Task):
+    """A task with a decomposed forward model (GPREPS); see the module docstring."""
+
+    #: the forward-model nodes :meth:`rollout` uses, by name (``conf/model/<task>.yaml``)
+    model_nodes: tuple[str, ...] = ()
+
+    @abstractmethod
+    def node_data(
+        self, name: str, contexts: torch.Tensor, omegas: torch.Tensor, outcome: Outcome
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Training data ``X (n, d)``, ``Y (n, D)`` of node ``name`` from N real episodes:
+        ``contexts (N, C)``, ``omegas (N, W)``, ``outcome`` fields ``(N, ...)``."""
+
+    @abstractmethod
+    def rollout(
+        self,
+        graph,
+        contexts: torch.Tensor,
+        omegas: torch.Tensor,
+        L: int,
+        generator: torch.Generator,
+    ) -> Outcome:
+        """L predicted outcomes per ``(context, omega)`` of ``contexts (M, C)``, ``omegas
+        (M, W)`` through the fitted ``graph``: fields ``(M, L, ...)``."""
+
+    def training_data(
+        self, contexts: torch.Tensor, omegas: torch.Tensor, outcome: Outcome
+    ) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+        """``{node: (X, Y)}`` for every node of :attr:`model_nodes` (``graph.fit``'s input)."""
+        return {name: self.node_data(name, contexts, omegas, outcome) for name in self.model_nodes}
 
 
 # ---------------------------------------------------------------------------------------

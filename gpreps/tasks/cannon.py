@@ -24,13 +24,13 @@ from collections.abc import Sequence
 
 import torch
 
-from gpreps.data import stack_outcomes
 from gpreps.policies.upper import LinearGaussianPolicy
-from gpreps.tasks.base import Outcome, Task, before_landing, min_distance_to_path
+from gpreps.tasks.base import ModelBasedTask, Outcome, before_landing, min_distance_to_path
 
 
-class CannonTask(Task):
+class CannonTask(ModelBasedTask):
     outcome_depends_on_context = False
+    model_nodes = ("release", "flight")
 
     def __init__(
         self,
@@ -112,11 +112,11 @@ class CannonTask(Task):
         return min_distance_to_path(ball[..., :2], contexts.to(ball.dtype), valid)
 
     # -- forward models (GPREPS) -----------------------------------------------------
-    def node_data(self, name: str, episodes) -> tuple[torch.Tensor, torch.Tensor]:
+    def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
         """Training data of node ``name``: ``release`` omega -> b_0, ``flight`` b_t -> b_{t+1}."""
-        ball = stack_outcomes(episodes)["ball"]  # (N, T+1, 4)
+        ball = outcome["ball"]  # (N, T+1, 4)
         if name == "release":
-            return torch.stack([e.omega for e in episodes]), ball[:, 0]
+            return omegas, ball[:, 0]
         if name == "flight":
             return ball[:, :-1].reshape(-1, 4), ball[:, 1:].reshape(-1, 4)
         raise KeyError(f"CannonTask has no forward-model node {name!r} (release, flight)")

@@ -91,13 +91,12 @@ from collections.abc import Sequence
 
 import torch
 
-from gpreps.data import stack_outcomes
 from gpreps.errors import ConfigError
 from gpreps.policies.controllers import PDController
 from gpreps.policies.dmp import DMP, DMPParameters
 from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.sim.planar_chain import PlanarChain
-from gpreps.tasks.base import Outcome, Task, before_landing, min_distance_to_path
+from gpreps.tasks.base import ModelBasedTask, Outcome, before_landing, min_distance_to_path
 
 BALANCE_MEASURES = ("com", "capture_point", "cop")
 """Balance measures of the f_c term (``balance`` in the task YAML; module docstring)."""
@@ -121,9 +120,10 @@ def landing_x(ball: torch.Tensor) -> torch.Tensor:
     return torch.where(cross.any(-1), x, torch.full_like(x, float("nan")))
 
 
-class ThrowingTask(Task):
+class ThrowingTask(ModelBasedTask):
     outcome_depends_on_context = False
     batch_execution = True  # a noise-free simulator
+    model_nodes = ("dynamics", "release", "flight")
 
     def __init__(
         self,
@@ -407,12 +407,18 @@ class ThrowingTask(Task):
         valid = before_landing(ball[..., 1])
         return min_distance_to_path(ball[..., :2], contexts.to(ball.dtype), valid)
 
+    def reward_terms(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The reward's three costs ``(B...,)``: ``error`` (m), ``balance`` (c1 sum_t f_c(x_t))
+        and ``energy`` (c2 sum_t u^T H u); the reward is minus their sum."""
+        return {
+            "error": self.error(outcome, contexts),
+            "balance": self.fall_penalty * self.balance_violation(outcome).sum(-1),
+            "energy": self.energy_cost * self.energy(outcome),
+        }
+
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        return (
-            -self.error(outcome, contexts)
-            - self.fall_penalty * self.balance_violation(outcome).sum(-1)
-            - self.energy_cost * self.energy(outcome)
-        )
+        t = self.reward_terms(outcome, contexts)
+        return -t["error"] - t["balance"] - t["energy"]
 
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """``fell``: the task's balance measure left the foot at some step; ``cop_fell``: the
@@ -438,10 +444,10 @@ class ThrowingTask(Task):
         }
 
     # -- forward models (GPREPS) -------------------------------------------------------
-    def node_data(self, name: str, episodes) -> tuple[torch.Tensor, torch.Tensor]:
+    def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
         """``dynamics`` (q, qd, u)_t -> (q, qd)_{t+1}; ``release`` (q, qd)(t_r) -> b_0;
         ``flight`` b_k -> b_{k+1}."""
-        out = stack_outcomes(episodes)
+        out = outcome
         x = torch.cat([out["q"], out["qd"]], -1)  # (N, T+1, 8)
         if name == "dynamics":
             X = torch.cat([x[:, :-1], out["u"]], -1)

@@ -43,14 +43,6 @@ def test_zero_error_gives_zero_torque_and_feedforward_is_added():
     )
 
 
-def test_acceleration_feedforward_only_with_ka():
-    q = torch.zeros(3, dtype=torch.float64)
-    qdd = torch.ones(3, dtype=torch.float64)
-    assert bool((_ctrl()(q, q, q, q, qdd_des=qdd) == 0).all())
-    u = _ctrl(ka=[1.0, 2.0, 3.0])(q, q, q, q, qdd_des=qdd)
-    torch.testing.assert_close(u, torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64))
-
-
 def test_batched_shapes_dtype_and_loop():
     c = _ctrl()
     shape = (2, 5)

@@ -9,7 +9,7 @@ import torch
 
 from gpreps.errors import ConfigError, ShapeError
 from gpreps.sim.planar_chain import PlanarChain
-from gpreps.sim.urdf import planar_chain_urdf
+from tests.sim.urdf import planar_chain_urdf
 
 LENGTHS = [0.5, 0.5, 1.0, 1.0]  # the throwing robot (paper)
 MASSES = [17.5, 17.5, 26.5, 8.5]

@@ -3,7 +3,6 @@ import math
 import pytest
 import torch
 
-from gpreps.data import Episode
 from gpreps.errors import ConfigError
 from gpreps.tasks.throwing import ThrowingTask, landing_x
 from gpreps.testing import check_task
@@ -127,25 +126,22 @@ def test_initial_policy_throws_about_5_m_and_falls(task, initial_throws):
 
 def test_node_data_shapes(task, initial_throws):
     ctx, omegas, out = initial_throws
-    eps = []
-    for i in range(2):
-        one = {k: v[i] for k, v in out.items()}
-        r = float(task.reward(one, ctx[i]))
-        eps.append(Episode(i, ctx[i], omegas[i], r, one, duration=task.episode_duration))
     T, N = task.steps, 2
-    X, Y = task.node_data("dynamics", eps)
+    data = task.training_data(ctx, omegas, out)
+    assert sorted(data) == sorted(task.model_nodes)
+    X, Y = data["dynamics"]
     assert X.shape == (N * T, 12) and Y.shape == (N * T, 8)
     torch.testing.assert_close(X[:T, :4], out["q"][0, :-1])
     torch.testing.assert_close(Y[:T, :4], out["q"][0, 1:])
-    X, Y = task.node_data("release", eps)
+    X, Y = data["release"]
     assert X.shape == (N, 8) and Y.shape == (N, 4)
     k = int(out["release"][0])
     torch.testing.assert_close(X[0], torch.cat([out["q"][0, k], out["qd"][0, k]]))
     torch.testing.assert_close(Y, out["ball"][:, 0])
-    X, Y = task.node_data("flight", eps)
+    X, Y = data["flight"]
     assert X.ndim == 2 and X.shape[1] == 4 and X.shape == Y.shape and X.shape[0] >= N
     with pytest.raises(KeyError):
-        task.node_data("nope", eps)
+        task.node_data("nope", ctx, omegas, out)
 
 
 def test_gpreps_smoke_run_on_throwing(tmp_path):
