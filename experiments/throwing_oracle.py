@@ -93,7 +93,7 @@ class Surrogate:
 
     def evaluate(self, omegas: torch.Tensor):
         """``(outcome, u (B, T, 4) unclipped, (F_x, F_y, tau_base) each (B, T))``; the ground
-        reaction as :meth:`ThrowingTask.centre_of_pressure` computes it (finite differences)."""
+        reaction of :meth:`ThrowingTask.ground_reaction` (the one the CoP is computed from)."""
         task = self.task
         w = omegas[:, :-1].reshape(-1, 4, self.K)
         q, qd, qdd = torch.einsum("bjk,skt->sbtj", w, self.R)
@@ -109,8 +109,7 @@ class Surrogate:
             "ball": task.ball_flight(b0),
             "release": release.to(omegas.dtype),
         }
-        qdd_fd = (qd[:, 1:] - qd[:, :-1]) / task.control_dt
-        return outcome, u, task.chain.ground_reaction(q[:, :-1], qd[:, :-1], qdd_fd)
+        return outcome, u, task.ground_reaction(outcome)
 
 
 def slsqp_seed(surrogate, target, z0, scale, omega0, a):
@@ -222,9 +221,8 @@ class Oracle:
             outcome, extra = evaluate(self.to_omega(zf), ctx)
             task = self.task
             violation = task.balance_violation(outcome)  # (E*P, T)
-            penalty = task.fall_penalty * violation.sum(-1) + task.energy_cost * task.energy(
-                outcome
-            )
+            terms = task.reward_terms(outcome, ctx)
+            penalty = terms["balance"] + terms["energy"]
             bad = (violation > 0).any(-1) | (extra > 0)
             mv = (margin_violation(task, outcome, a.margin) + extra).numpy()
             own_err = task.error(outcome, ctx).numpy()

@@ -15,13 +15,15 @@ Loading never executes code: files are read with ``torch.load(..., weights_only=
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import logging
 import os
 import shutil
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import torch
 
@@ -122,21 +124,29 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_torch_save(obj: Any, path: Path) -> str:
-    """Write ``obj`` to ``path`` via a fsynced temporary file and an atomic rename.
-
-    Returns the sha256 of the written bytes.
-    """
+def atomic_write(path: Path, write: Callable[[BinaryIO], None]) -> Path:
+    """Write ``path`` crash-safely: ``write(f)`` fills a temporary file ``.<name>.tmp-<pid>``
+    beside it, which is fsynced, atomically renamed over ``path``, and the directory fsynced.
+    A crash leaves either the old file or the new one (and maybe a temporary file, which the
+    store and the Trainer set aside on the next start)."""
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     with open(tmp, "wb") as f:
-        torch.save(obj, f)
+        write(f)
         f.flush()
         os.fsync(f.fileno())
-    digest = sha256_file(tmp)
     os.replace(tmp, path)
     _fsync_dir(path.parent)
-    return digest
+    return path
+
+
+def atomic_torch_save(obj: Any, path: Path) -> str:
+    """:func:`atomic_write` of ``torch.save(obj)``; returns the sha256 of the written bytes."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    data = buf.getvalue()
+    atomic_write(path, lambda f: f.write(data))
+    return hashlib.sha256(data).hexdigest()
 
 
 def safe_torch_load(path: Path, what: str) -> Any:
@@ -247,14 +257,8 @@ class EpisodeStore:
             self._write_manifest_atomic(entries)
 
     def _write_manifest_atomic(self, entries: dict[int, dict]) -> None:
-        tmp = self.manifest.with_name(".manifest.jsonl.rewrite")
-        with open(tmp, "w") as f:
-            for idx in sorted(entries):
-                f.write(json.dumps(entries[idx]) + "\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.manifest)
-        _fsync_dir(self.root)
+        text = "".join(json.dumps(entries[idx]) + "\n" for idx in sorted(entries))
+        atomic_write(self.manifest, lambda f: f.write(text.encode()))
 
     # -- use -----------------------------------------------------------------------------
     def __len__(self) -> int:

@@ -29,14 +29,20 @@ import importlib
 import io
 import logging
 import math
-import os
 import time
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from gpreps.data import Episode, EpisodeStore, atomic_torch_save, safe_torch_load, set_aside
+from gpreps.data import (
+    Episode,
+    EpisodeStore,
+    atomic_torch_save,
+    atomic_write,
+    safe_torch_load,
+    set_aside,
+)
 from gpreps.errors import ConfigError, StoreError, check_positive
 from gpreps.interfaces import Learner, Logger, SampleSource
 from gpreps.loggers import NullLogger
@@ -221,13 +227,7 @@ class Trainer:
         w = csv.DictWriter(buf, fieldnames=keys)
         w.writeheader()
         w.writerows(self.metrics)
-        path = self.run_dir / "metrics.csv"
-        tmp = path.with_name(".metrics.csv.tmp")
-        with open(tmp, "w", newline="") as f:
-            f.write(buf.getvalue())
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
+        atomic_write(self.run_dir / "metrics.csv", lambda f: f.write(buf.getvalue().encode()))
 
     # -- the loop --------------------------------------------------------------------------
     def episodes_after(self, iteration: int) -> int:

@@ -40,7 +40,7 @@ import os
 import statistics
 import sys
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 
 import gpytorch
 import torch
@@ -54,22 +54,9 @@ from gpreps.models.sparse_gp import (
     cached_predict,
     sample_predictive,
 )
+from gpreps.runtime import torch_threads
 
 __all__ = ["build_workload", "main", "run_benchmark"]
-
-
-@contextlib.contextmanager
-def _num_threads(n: int | None) -> Iterator[None]:
-    """Temporarily set torch's intra-op thread count (``None``: leave it)."""
-    if n is None:
-        yield
-        return
-    old = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
 
 
 def _sync(device: torch.device) -> None:
@@ -133,7 +120,7 @@ def build_workload(
         name="bench",
     )
     # The fit is many small ops: one thread avoids oversubscription overheads.
-    with _num_threads(1):
+    with torch_threads(1):
         gp.fit(X, Y)
     return gp
 
@@ -209,7 +196,7 @@ def run_benchmark(
         isinstance(threads, bool) or not isinstance(threads, int) or threads < 1
     ):
         raise ConfigError(f"threads={threads!r} must be an int >= 1 or None")
-    with _num_threads(threads):
+    with torch_threads(threads):
         return _run(
             particles,
             inducing,

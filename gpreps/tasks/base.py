@@ -231,6 +231,14 @@ def min_distance_to_path(
     return dist.min(dim=-1).values
 
 
+def ball_path_error(ball: torch.Tensor, targets: torch.Tensor) -> torch.Tensor:
+    """The distance (m) from each target to the ball's path until it lands (the error of the
+    cannon and of throwing): ``ball (B..., T+1, >= 2)`` with x, y first, ``targets (B..., 2)``
+    -> ``(B...,)``."""
+    valid = before_landing(ball[..., 1])
+    return min_distance_to_path(ball[..., :2], targets.to(ball.dtype), valid)
+
+
 def before_landing(height: torch.Tensor, ground: float = 0.0) -> torch.Tensor:
     """Which path segments happen before the ball has landed.
 

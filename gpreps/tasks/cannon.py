@@ -25,7 +25,7 @@ from collections.abc import Sequence
 import torch
 
 from gpreps.policies.upper import LinearGaussianPolicy
-from gpreps.tasks.base import ModelBasedTask, Outcome, before_landing, min_distance_to_path
+from gpreps.tasks.base import ModelBasedTask, Outcome, ball_path_error
 
 
 class CannonTask(ModelBasedTask):
@@ -107,9 +107,7 @@ class CannonTask(ModelBasedTask):
         return -self.error(outcome, contexts) - self.speed_cost * (v0 * v0).sum(-1)
 
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        ball = outcome["ball"]
-        valid = before_landing(ball[..., 1])
-        return min_distance_to_path(ball[..., :2], contexts.to(ball.dtype), valid)
+        return ball_path_error(outcome["ball"], contexts)
 
     # -- forward models (GPREPS) -----------------------------------------------------
     def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:

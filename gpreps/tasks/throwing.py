@@ -10,33 +10,28 @@ flies with gravity and quadratic drag for ``flight_time`` s, recorded every ``ba
 omega (41): the DMP shape weights (joint-major, 4 x 10) and t_r. Context s = target (x, y).
 
 Reward (paper):  r = -min_t ||b_t - s|| - c1 sum_t f_c(x_t) - c2 sum_t u_t^T H u_t
-with H = diag(1 / torque_limit^2) (``energy_cost`` = c2) and f_c the squared distance (m) of a
-balance point outside the foot [-heel, toe] (``fall_penalty`` = c1), chosen by ``balance``:
+(:meth:`reward_terms`) with H = diag(1 / torque_limit^2) (``energy_cost`` = c2) and f_c the
+squared distance (m) of a balance point outside the foot [-heel, toe] (``fall_penalty`` = c1),
+chosen by ``balance``:
 
-* ``com`` (default): the whole-body centre of mass. The paper writes the balance term as
-  f_c(x_t), a function of the robot's *state*; the CoM is one (the CoP is not: it needs the
-  accelerations). It is also the measure under which the task is learnable as the paper
-  reports: with the CoP term a throw that reaches the far targets pushes the CoP 4 - 48 penalty
-  units past the foot (fast arm swings unload the foot), more than any distance gain, so REPS
-  learns to throw short and gently (issue #10's study: 8.2 m mean error after 6,000 model-free
-  throws with the CoP, 1.0 m with the CoM term, per-joint exploration as below).
+* ``com`` (default): the whole-body centre of mass, a function of the robot's state as the
+  paper's f_c(x_t) is (the CoP is not: it needs the accelerations);
 * ``capture_point``: x_com + xd_com / sqrt(g / y_com) (linear inverted pendulum), state-only
-  too, stricter than the CoM for fast motions.
+  too, stricter than the CoM for fast motions;
 * ``cop``: the centre of pressure from the recorded (q, qd) (accelerations as finite
   differences over ``control_dt``; where the vertical ground force is <= 0 the foot lifts off and
   the CoP counts as ``liftoff_cop`` m beyond the toe): the strictest, a flat foot that must not
-  tip (the calibration before issue #10).
+  tip.
 
 Whatever the measure, `flags` reports ``fell`` (the chosen measure left the foot) and
-``cop_fell`` (the CoP did), and `metrics` the largest excess of both (m), so the stricter
-measure is never hidden. All measures are functions of the recorded (q, qd) trajectory only,
-so the reward is the same function of real and of predicted trajectories. The outcome does not
-depend on the context (the throw does not know the target).
+``cop_fell`` (the CoP did), and `metrics` the largest excess of both (m) and the error of the
+far targets (``far_region``) apart from the rest. All measures are functions of the recorded
+(q, qd) trajectory only, so the reward is the same function of real and of predicted
+trajectories. The outcome does not depend on the context (the throw does not know the target).
 
 Release: the ball leaves the hand at exactly t_r: the joint state at t_r is interpolated
 linearly within its control step (`state_at`), so the landing, and the reward, are continuous
-in t_r (rounded to the 20 ms step, one step moved the landing 0.1 - 1 m near the
-demonstration). The release GP learns from that interpolated state.
+in t_r. The release GP learns from that interpolated state.
 
 Forward models (paper): robot dynamics (q, qd, u)_t -> (q, qd)_{t+1}; release
 (q, qd)(t_r) -> ball state b_0 = (x, y, vx, vy); ball flight b_k -> b_{k+1}. The controller
@@ -44,40 +39,14 @@ Forward models (paper): robot dynamics (q, qd, u)_t -> (q, qd)_{t+1}; release
 
 Initial policy: the DMP imitates a hand-made overhand throw (``demo_*``: a backward wind-up bump
 and a forward swing bump of the shoulder, with a forward lean of the hip during the swing,
-released at 0.8 s). It lands about 6.1 m away and loses its balance under every measure (the
-CoM passes the toe by up to 0.10 m for 0.44 s, a penalty of 10, twice a 5 m miss; the CoP
-leaves the foot), so early rewards are bad, as in the paper. The lean is small on purpose:
-with 0.4 rad (CoM 0.35 m past the toe) model-free REPS and GPREPS could not undo it within
-2000 / 30 throws (the hip's exploration is small), and the CoM excess is steep in the lean
-(0.10 rad: 0.002 m, 0.15: 0.096 m, 0.20: 0.20 m). Exploration
-(:meth:`initial_policy`) is per joint: a weight's std moves its joint's desired angle by at most
-``initial_weight_std`` rad (one value per joint: ankle, knee, hip, shoulder; the late basis
-functions act through a small phase, so their weights need ~100x larger steps for the same
-motion, see :meth:`weight_response`); the release time's is ``initial_release_std`` s. The
-defaults (ankle and knee 0.005, hip 0.02, shoulder 0.15 rad, release 0.07 s; the hip's is
-larger so that the lean can be undone) put the exploration where it moves the
-landing: an isotropic 0.02 rad put 30 of the 41 dimensions into the legs, where it mostly adds
-balance noise, and at 0.1 rad in every joint the summed perturbations saturate the ankle on 84%
-of the steps and every throw collapses (``experiments/throwing_diagnostics.py``).
+released at ``demo_release``). Exploration (:meth:`initial_policy`) is per joint: a weight's std
+moves its joint's desired angle by at most ``initial_weight_std`` rad (one value per joint:
+ankle, knee, hip, shoulder; the late basis functions act through a small phase, so their
+weights need larger steps for the same motion, see :meth:`weight_response`); the release
+time's is ``initial_release_std`` s.
 
-Reward constants. c1 = ``fall_penalty`` = 100: a short fall (the balance point 0.1 m outside the
-foot for 0.2 s) costs 10, more than missing by 5 m; the initial policy pays 10 (CoM).
-H = diag(1 / torque_limit^2), so a step at every torque limit costs 4;
-c2 = ``energy_cost`` = 0.004: the balanced, accurate throws of the oracle use sum u^T H u
-of about 20 - 60, i.e. an energy term of 0.1 - 0.25 (the distance term of a throw that misses by
-1 m is 1).
-
-Feasibility (``experiments/throwing_oracle.py``, ``experiments/results/throwing_oracle.md``):
-omega optimised per target on this simulator hits every target of the 5 x 5 evaluation grid
-without a fall under the default CoM measure (mean error 0.7 mm, max 2.5 mm; under the CoP
-measure and the release rounded to the control step, as calibrated before: 0.4 / 2.2 mm). Those
-throws run at the limits (torques saturated at times; CoP-feasible before, CoM-feasible with a
-1 cm margin now). A balanced throw is a narrow target: a
-14 m/s release (needed for (15, 4) m) spins the 8.5 kg arm at ~14 rad/s, whose ~800 N
-centripetal pull alone would move the CoP by metres, and the knee, hip and ankle must
-counter-move within ~0.1 s. Random search (CMA-ES from the demonstration or from standing) stays
-at standing still. The oracle finds the throws by constrained optimisation on the desired
-(perfectly tracked) trajectory, then refines them with CMA-ES on the simulator.
+Why the defaults are what they are (the balance measure, the lean, the exploration, c1, c2,
+the oracle that shows every grid target is reachable), with the measurements: docs/throwing.md.
 
 Symbols: n = 4 joints, T = ``duration / control_dt`` control steps, Tb = ``flight_time /
 ball_dt`` ball samples; outcome fields ``q, qd: (B..., T+1, 4)``, ``u: (B..., T, 4)``,
@@ -96,7 +65,7 @@ from gpreps.policies.controllers import PDController
 from gpreps.policies.dmp import DMP, DMPParameters
 from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.sim.planar_chain import PlanarChain
-from gpreps.tasks.base import ModelBasedTask, Outcome, before_landing, min_distance_to_path
+from gpreps.tasks.base import ModelBasedTask, Outcome, ball_path_error, before_landing
 
 BALANCE_MEASURES = ("com", "capture_point", "cop")
 """Balance measures of the f_c term (``balance`` in the task YAML; module docstring)."""
@@ -344,12 +313,17 @@ class ThrowingTask(ModelBasedTask):
         }
 
     # -- scoring -----------------------------------------------------------------------
+    def ground_reaction(self, outcome: Outcome) -> tuple[torch.Tensor, ...]:
+        """The foot's ground reaction ``(F_x, F_y, tau_ankle)``, each ``(B..., T)``, from the
+        recorded (q, qd) (accelerations as finite differences over ``control_dt``)."""
+        q, qd = outcome["q"], outcome["qd"]
+        qdd = (qd[..., 1:, :] - qd[..., :-1, :]) / self.control_dt
+        return self.chain.ground_reaction(q[..., :-1, :], qd[..., :-1, :], qdd)
+
     def centre_of_pressure(self, outcome: Outcome) -> torch.Tensor:
         """CoP x relative to the ankle ``(B..., T)`` from the recorded trajectory; where the
         vertical ground force is <= 0 (lift-off) it is ``liftoff_cop`` beyond the toe."""
-        q, qd = outcome["q"], outcome["qd"]
-        qdd = (qd[..., 1:, :] - qd[..., :-1, :]) / self.control_dt
-        fx, fy, tau = self.chain.ground_reaction(q[..., :-1, :], qd[..., :-1, :], qdd)
+        fx, fy, tau = self.ground_reaction(outcome)
         cop = tau / fy.clamp_min(1e-6)
         return torch.where(fy > 0, cop, torch.full_like(cop, self.toe + self.liftoff_cop))
 
@@ -403,9 +377,7 @@ class ThrowingTask(ModelBasedTask):
         return (u * u).sum((-1, -2))
 
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        ball = outcome["ball"]
-        valid = before_landing(ball[..., 1])
-        return min_distance_to_path(ball[..., :2], contexts.to(ball.dtype), valid)
+        return ball_path_error(outcome["ball"], contexts)
 
     def reward_terms(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """The reward's three costs ``(B...,)``: ``error`` (m), ``balance`` (c1 sum_t f_c(x_t))
