@@ -21,6 +21,10 @@ class StoreError(GPREPSError, RuntimeError):
     """An episode file, manifest or checkpoint is corrupt, truncated or foreign."""
 
 
+class NonFiniteError(GPREPSError, ValueError):
+    """NaN or inf where finite numbers are needed (names the value and the count)."""
+
+
 class ModelFitError(GPREPSError, RuntimeError):
     """A forward model could not be fitted (names the node)."""
 
@@ -42,10 +46,11 @@ def check_positive(name: str, value, *, allow_zero: bool = False) -> None:
 
 
 def check_finite(name: str, tensor) -> None:
-    """Raise ValueError naming ``name`` and how many of its entries are NaN or infinite."""
+    """Raise NonFiniteError (a ValueError) naming ``name`` and how many of its entries are NaN
+    or infinite."""
     bad = int((~torch.isfinite(tensor)).sum())
     if bad:
-        raise ValueError(f"{name} has {bad} non-finite entries (of {tensor.numel()})")
+        raise NonFiniteError(f"{name} has {bad} non-finite entries (of {tensor.numel()})")
 
 
 def check_samples(

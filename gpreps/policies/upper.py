@@ -56,7 +56,14 @@ from collections.abc import Mapping
 import torch
 from torch import Tensor
 
-from gpreps.errors import ConfigError, ShapeError, check_positive, check_samples, check_shape
+from gpreps.errors import (
+    ConfigError,
+    ShapeError,
+    check_finite,
+    check_positive,
+    check_samples,
+    check_shape,
+)
 
 __all__ = [
     "COVARIANCE_FITS",
@@ -142,12 +149,6 @@ def entropy_bounded(Sigma_old: Tensor, Sigma_new: Tensor, max_loss: float) -> Te
     return 0.5 * (out + out.transpose(0, 1))
 
 
-def _check_finite(name: str, tensor: Tensor) -> None:
-    bad = int((~torch.isfinite(tensor)).sum())
-    if bad:
-        raise ConfigError(f"{name} has {bad} non-finite entries")
-
-
 class LinearGaussianPolicy:
     """pi(omega | s) = N(a + A s, Sigma) (paper eq. 6).
 
@@ -177,7 +178,7 @@ class LinearGaussianPolicy:
         device = a.device
         a, A, Sigma = (t.detach().to(device=device, dtype=dtype) for t in (a, A, Sigma))
         for name, t in (("a", a), ("A", A), ("Sigma", Sigma)):
-            _check_finite(name, t)
+            check_finite(name, t)
         Sigma = 0.5 * (Sigma + Sigma.transpose(-1, -2))
         L, info = torch.linalg.cholesky_ex(Sigma)
         if int(info) != 0:
@@ -300,7 +301,7 @@ class LinearGaussianPolicy:
             t.to(dtype=self.a.dtype, device=self.a.device) for t in (contexts, omegas, weights)
         )
         for name, t in (("contexts", s), ("omegas", om), ("weights", w)):
-            _check_finite(name, t)
+            check_finite(name, t)
         if bool((w < 0).any()) or float(w.sum()) <= 0:
             raise ConfigError("weights must be non-negative with a positive sum")
         w = w / w.sum()
