@@ -13,6 +13,11 @@ a table of the final values and of the real episodes each algorithm needed to re
         multirun/fig3_throwing_reps multirun/fig3_throwing_extra_context --name fig3_throwing \
         --at 40 60 --no-falls --best-achievable experiments/results/throwing_oracle.csv
 
+Output goes to the first sweep's folder unless ``--out`` names another (committed results are
+written only on purpose). A job whose overrides set ``algorithm.learner.covariance`` is labelled
+``<algorithm>[<covariance>]``. ``--error-keys``: the per-seed thresholds for these error columns
+(e.g. ``eval_error_near eval_error_far``, throwing's target regions).
+
 ``--at``: the mean +- std eval reward, eval error and fall rate at these episodes (the last
 evaluation at or before each); ``--no-falls``: a threshold counts only where the eval fall rate
 is 0 too (per seed: the first episode where that seed's own evaluation meets it; median and how
@@ -44,6 +49,9 @@ def load_runs(sweeps: list[Path]) -> tuple[dict[str, list[list[dict]]], dict]:
         if hydra_yaml.exists():  # the algorithm chosen, also where an experiment set it
             choices = yaml.safe_load(hydra_yaml.read_text())["hydra"]["runtime"]["choices"]
             algorithm = choices.get("algorithm", algorithm)
+        covariance = kv.get("algorithm.learner.covariance")
+        if covariance:  # a covariance fit other than the algorithm's default, e.g. gpreps[ml]
+            algorithm = f"{algorithm}[{covariance}]"
         with open(metrics) as f:
             rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
         runs[algorithm].append([r for r in rows if "eval_reward" in r])
@@ -88,10 +96,14 @@ def value_at(rows: list[dict], episode: float, key: str) -> float:
     return before[-1][key] if before else float("nan")
 
 
-def seed_reach(rows: list[dict], threshold: float, no_falls: bool) -> float:
-    """First episode where this seed's eval error <= threshold (and no falls)."""
+def seed_reach(
+    rows: list[dict], threshold: float, no_falls: bool, key: str = "eval_error"
+) -> float:
+    """First episode where this seed's ``key`` (eval error) <= threshold (and no falls)."""
     for r in rows:
-        if r["eval_error"] <= threshold and (not no_falls or r.get("eval_fell_rate", 0.0) == 0):
+        if key not in r:
+            continue
+        if r[key] <= threshold and (not no_falls or r.get("eval_fell_rate", 0.0) == 0):
             return r["episode"]
     return float("nan")
 
@@ -107,7 +119,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("sweep", type=Path, nargs="+", help="one or more multirun directories")
     p.add_argument("--name", required=True)
-    p.add_argument("--out", type=Path, default=Path(__file__).parent / "results")
+    p.add_argument("--out", type=Path, help="output folder (default: the first sweep's)")
     p.add_argument("--thresholds", type=float, nargs="*", default=[1.0, 0.5, 0.3])
     p.add_argument("--at", type=float, nargs="*", default=[], help="episodes to report")
     p.add_argument(
@@ -115,7 +127,15 @@ def main(argv: list[str] | None = None) -> None:
     )
     p.add_argument("--no-falls", action="store_true", help="thresholds need fall rate 0")
     p.add_argument("--best-achievable", type=Path, help="per-target CSV with error, reward")
+    p.add_argument(
+        "--error-keys",
+        nargs="*",
+        default=["eval_error"],
+        help="error columns for the per-seed thresholds (e.g. eval_error_near eval_error_far)",
+    )
     a = p.parse_args(argv)
+    if a.out is None:
+        a.out = a.sweep[0]
     best = None
     if a.best_achievable:
         with open(a.best_achievable) as f:
@@ -218,21 +238,23 @@ def main(argv: list[str] | None = None) -> None:
     if a.no_falls or a.at:
         print()
         cond = " with no falls" if a.no_falls else ""
-        print(f"Per seed, real episodes until eval error <= threshold{cond}")
-        print("(median [min, max], seeds that got there):")
-        for algo, seeds in sorted(runs.items()):
-            parts = []
-            for t in a.thresholds:
-                reach = [seed_reach(r, t, a.no_falls) for r in seeds]
-                reach = sorted(x for x in reach if not math.isnan(x))
-                if reach:
-                    got = f"({len(reach)}/{len(seeds)})"
-                    parts.append(
-                        f"{t} m: {median(reach):.0f} [{reach[0]:.0f}, {reach[-1]:.0f}] {got}"
-                    )
-                else:
-                    parts.append(f"{t} m: never (0/{len(seeds)})")
-            print(f"  {algo}: " + "; ".join(parts))
+        for key in a.error_keys:
+            print(f"Per seed, real episodes until {key} <= threshold{cond}")
+            print("(median [min, max], seeds that got there; final value mean +- std):")
+            for algo, seeds in sorted(runs.items()):
+                parts = []
+                for t in a.thresholds:
+                    reach = [seed_reach(r, t, a.no_falls, key) for r in seeds]
+                    reach = sorted(x for x in reach if not math.isnan(x))
+                    if reach:
+                        got = f"({len(reach)}/{len(seeds)})"
+                        parts.append(
+                            f"{t} m: {median(reach):.0f} [{reach[0]:.0f}, {reach[-1]:.0f}] {got}"
+                        )
+                    else:
+                        parts.append(f"{t} m: never (0/{len(seeds)})")
+                fm, fs = mean_std([r[-1].get(key, float("nan")) for r in seeds if r])
+                print(f"  {algo}: " + "; ".join(parts) + f"; final {fm:.3f} +- {fs:.3f}")
     print()
     print("Wall time (this machine): median seconds per policy update, median minutes per run")
     for algo, jobs in sorted(timing.items()):

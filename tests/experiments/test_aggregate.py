@@ -70,3 +70,25 @@ def test_aggregate_values_thresholds_and_timing(tmp_path, capsys):
     assert "0.1 m: 30 [30, 30] (1/2)" in out  # episode 20 does not count: it fell
     assert "2.00 s per update (6 updates)" in out
     assert (tmp_path / "t.png").stat().st_size > 0
+
+
+def test_region_keys_covariance_labels_and_default_output_folder(tmp_path, capsys):
+    sweep = tmp_path / "sweep"
+    for seed, far in ((0, 0.5), (1, 0.05)):
+        r = [row(0, 5.0, 0, 0), row(10, 0.1, 0, 30)]
+        r[0]["eval_error_far"], r[1]["eval_error_far"] = 6.0, far
+        job(sweep, seed, r)
+    ml = tmp_path / "ml"
+    job(ml, 0, [row(0, 5.0, 0, 0), row(10, 2.0, 0, 30)])
+    overrides = ml / "algorithm=gpreps,seed=0" / ".hydra" / "overrides.yaml"
+    overrides.write_text("- algorithm=gpreps\n- seed=0\n- algorithm.learner.covariance=ml\n")
+    aggregate.main(
+        [str(sweep), str(ml), "--name", "r", "--thresholds", "0.1", "--no-falls"]
+        + ["--error-keys", "eval_error", "eval_error_far"]
+    )
+    out = capsys.readouterr().out
+    assert (sweep / "r.csv").exists() and (sweep / "r.png").exists()  # the first sweep's folder
+    assert "| gpreps[ml] | 1 |" in out
+    far = out[out.index("until eval_error_far") :]
+    assert "gpreps: 0.1 m: 10 [10, 10] (1/2); final 0.275 +- 0.225" in far
+    assert "gpreps[ml]: 0.1 m: never (0/1); final nan +- nan" in far
