@@ -15,6 +15,7 @@ def load():
     return mod
 
 
+@pytest.mark.slow  # ~75 s: a third of the default run
 def test_three_kills_lose_nothing(tmp_path, capsys):
     rc = load().main(["--kills", "3", "--workdir", str(tmp_path), "--episodes", "400"])
     out = capsys.readouterr().out

@@ -47,7 +47,8 @@ class Task(ABC):
     """Base class of every task. See the module docstring for what to override."""
 
     #: False when the outcome tau does not depend on the context (the throw does not know the
-    #: target), so one real outcome can be re-scored for many contexts (REPS + extra context).
+    #: target), so one real outcome can be re-scored for many contexts (REPS + extra context):
+    #: only if the same omegas and generator give the same outcome under any contexts.
     outcome_depends_on_context: bool = True
 
     def __init__(
@@ -128,7 +129,12 @@ class Task(ABC):
     def simulate(
         self, contexts: torch.Tensor, omegas: torch.Tensor, generator: torch.Generator | None = None
     ) -> Outcome:
-        """Run a batch of episodes on the simulator: ``contexts (B, C)``, ``omegas (B, W)``."""
+        """Run a batch of episodes on the simulator: ``contexts (B, C)``, ``omegas (B, W)``.
+
+        All randomness comes from ``generator`` (the same seed repeats). Item k depends only on
+        ``contexts[k]``, ``omegas[k]`` and noise drawn for it alone: a noise-free simulator's
+        item k equals ``execute(contexts[k], omegas[k])``, a noisy one's has its distribution.
+        """
         raise NotImplementedError(f"{type(self).__name__} has no batched simulator")
 
     def execute(
@@ -144,8 +150,9 @@ class Task(ABC):
     #: seconds of real experience one episode costs (for experience-based curves)
     episode_duration: float = 0.0
 
-    #: True for a simulator: the Trainer may run the new episodes of an update as one batched
-    #: ``simulate`` call (then stores them one by one). Never set it for a physical system.
+    #: True only for a noise-free simulator: the Trainer may run the new episodes of an update
+    #: as one batched ``simulate`` call with the first episode's generator (then stores them one
+    #: by one). Never set it for a physical system.
     batch_execution: bool = False
 
     # -- scoring (batched over any leading shape) ----------------------------------------
@@ -195,7 +202,9 @@ class ModelBasedTask(Task):
         generator: torch.Generator,
     ) -> Outcome:
         """L predicted outcomes per ``(context, omega)`` of ``contexts (M, C)``, ``omegas
-        (M, W)`` through the fitted ``graph``: fields ``(M, L, ...)``."""
+        (M, W)`` through the fitted ``graph``: fields ``(M, L, ...)``. Trajectory l of sample j
+        uses ``contexts[j]`` and ``omegas[j]`` only, with noise drawn per trajectory from
+        ``generator``; every node of :attr:`model_nodes` is used."""
 
     def training_data(
         self, contexts: torch.Tensor, omegas: torch.Tensor, outcome: Outcome

@@ -3,9 +3,26 @@
     from gpreps.testing import check_task
     def test_my_task(): check_task(MyTask())
 
-or subclass :class:`TaskTestCase` (pytest collects it) and set ``make_task``.
+or subclass :class:`TaskTestCase` (pytest collects it) and set ``make_task`` (and, for a
+ModelBasedTask, ``make_graph``). ``check_task`` runs ``check_model`` on a ModelBasedTask (with
+``graph=`` or :func:`default_graph`); ``check_node`` checks a forward-model node type. The rules
+are in :mod:`gpreps.testing.checks`.
 """
 
-from gpreps.testing.checks import TaskTestCase, check_policy, check_task
+from gpreps.testing.checks import (
+    TaskTestCase,
+    check_model,
+    check_node,
+    check_policy,
+    check_task,
+    default_graph,
+)
 
-__all__ = ["TaskTestCase", "check_policy", "check_task"]
+__all__ = [
+    "TaskTestCase",
+    "check_model",
+    "check_node",
+    "check_policy",
+    "check_task",
+    "default_graph",
+]

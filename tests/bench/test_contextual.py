@@ -9,6 +9,7 @@ import torch
 
 from gpreps.bench import contextual
 from gpreps.bench.contextual import PROBLEMS, ContextualProblem, evaluation_contexts
+from gpreps.errors import ConfigError
 
 DT = torch.float64
 
@@ -48,5 +49,5 @@ def test_tiny_run_prints_json(capsys):
 
 
 def test_unknown_learner_is_named():
-    with pytest.raises(Exception, match="learner='cmaes'"):
+    with pytest.raises(ConfigError, match="learner='cmaes'"):
         contextual.main(["--learners", "cmaes", "--evaluations", "10", "--samples", "5"])
