@@ -151,7 +151,7 @@ def test_gpreps_on_a_model_free_task_fails_before_any_episode(tmp_path):
 
 
 def test_policy_that_does_not_match_the_task_is_refused(tmp_path):
-    with pytest.raises(Exception, match="shape|dimension"):
+    with pytest.raises(ConfigError, match="policy dimensions .* do not match"):
         make(tmp_path, "task.initial_mean=[0.6,6.0,1.0]", "task.initial_std=[0.1,1.0,1.0]")
 
 

@@ -8,7 +8,12 @@ learner:
 source:
   _target_: gpreps.sources.GPDirect
   num_samples: 500
-  gp: {num_inducing: 50, approximation: fitc, iterations: 150}
+  gp:  # a factory, called per fit; _target_: any class with SparseGP's interface
+    _target_: gpreps.models.gp.SparseGP
+    _partial_: true
+    num_inducing: 50
+    approximation: fitc
+    iterations: 150
 initial_episodes: 10
 episodes_per_update: 1
 max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

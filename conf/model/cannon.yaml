@@ -3,9 +3,19 @@ _target_: gpreps.models.graph.ForwardModelGraph
 nodes:
   release:
     _target_: gpreps.models.graph.GPNode
-    gp: {num_inducing: 40, approximation: fitc, iterations: 150}
+    gp:  # a factory, called per fit; _target_: any class with SparseGP's interface
+      _target_: gpreps.models.gp.SparseGP
+      _partial_: true
+      num_inducing: 40
+      approximation: fitc
+      iterations: 150
   flight:
     _target_: gpreps.models.graph.GPNode
     delta: true              # learn b_{t+1} - b_t
     max_points: 2000
-    gp: {num_inducing: 50, approximation: fitc, iterations: 150}
+    gp:
+      _target_: gpreps.models.gp.SparseGP
+      _partial_: true
+      num_inducing: 50
+      approximation: fitc
+      iterations: 150

@@ -9,12 +9,27 @@ nodes:
     # CoP spikes; the predicted balance penalty then correlates 0.31 with the true one over
     # 100 throws, 0.75 at 0.3 (experiments/results/throwing_diagnostics.txt).
     sample_scale: 0.3
-    gp: {num_inducing: 100, approximation: fitc, iterations: 100}
+    gp:  # a factory, called per fit; _target_: any class with SparseGP's interface
+      _target_: gpreps.models.gp.SparseGP
+      _partial_: true
+      num_inducing: 100
+      approximation: fitc
+      iterations: 100
   release:                       # (q, qd)(t_r) -> ball (x, y, vx, vy)
     _target_: gpreps.models.graph.GPNode
-    gp: {num_inducing: 30, approximation: fitc, iterations: 100}
+    gp:
+      _target_: gpreps.models.gp.SparseGP
+      _partial_: true
+      num_inducing: 30
+      approximation: fitc
+      iterations: 100
   flight:                        # ball_k -> ball_{k+1}
     _target_: gpreps.models.graph.GPNode
     delta: true
     max_points: 2000
-    gp: {num_inducing: 50, approximation: fitc, iterations: 100}
+    gp:
+      _target_: gpreps.models.gp.SparseGP
+      _partial_: true
+      num_inducing: 50
+      approximation: fitc
+      iterations: 100

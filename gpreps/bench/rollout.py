@@ -5,13 +5,13 @@ Run as::
     python -m gpreps.bench.rollout --particles 10000 --inducing 200 --input-dim 15 \\
         --output-dim 10 --steps 20 --json [--shared-kernel] [--dtype float32] [--device cpu]
 
-Workload: a :class:`~gpreps.models.sparse_gp.SparseGP` with ``m`` pseudo inputs is fitted
+Workload: a :class:`~gpreps.models.gp.SparseGP` with ``m`` pseudo inputs is fitted
 briefly (a few Adam steps) on small random data ``X: (N, d)``, ``Y = sin(X W) + noise: (N, D)``,
 so both paths use the same fitted parameters. A rollout of ``T`` steps on ``P`` particles then
 feeds each sampled output back as the next input: ``x_{t+1} = [y_t, x_t][..., :d]``, with the
 standard normal noise ``(T, P, D)`` drawn up front.
 
-* fast path: :func:`~gpreps.models.sparse_gp.sample_predictive` on the cache converted once to
+* fast path: :func:`~gpreps.models.gp.sample_predictive` on the cache converted once to
   ``--dtype`` / ``--device``;
 * naive path: ``SparseGP.gpytorch_predict`` (``likelihood(model(x))`` of the fitted GPyTorch
   model in eval mode under ``torch.no_grad()``, in the same dtype) per step, then the same
@@ -47,7 +47,7 @@ import torch
 from torch import Tensor
 
 from gpreps.errors import ConfigError
-from gpreps.models.sparse_gp import (
+from gpreps.models.gp import (
     PredictiveCache,
     PredictWorkspace,
     SparseGP,

@@ -7,7 +7,8 @@ release ``x(t_r) -> b_0`` and ball flight ``b_t -> b_{t+1}``; for the cannon rel
 
 Who does what:
 
-- the **YAML** (``conf/model/<task>.yaml``) says which node types and hyper-parameters;
+- the **YAML** (``conf/model/<task>.yaml``) says which node types and hyper-parameters, and
+  which GP class and options each :class:`GPNode` fits (``gp: {_target_: ..., _partial_: true}``);
 - the **task** (a :class:`gpreps.tasks.base.ModelBasedTask`) names its nodes (``model_nodes``),
   says what each learns from (``node_data``) and how they chain into a trajectory
   (``rollout(graph, contexts, omegas, L, generator)``);
@@ -23,7 +24,8 @@ from __future__ import annotations
 
 import logging
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 import torch
 
@@ -77,7 +79,18 @@ class KnownNode(Node):
 
 
 class GPNode(Node):
-    """A sparse GP node (:class:`gpreps.models.sparse_gp.SparseGP`, one GP per output).
+    """A sparse GP node (:class:`gpreps.models.gp.SparseGP` by default, one GP per output).
+
+    The GP is injected: ``gp`` is a factory, ``gp(name=...)`` giving a new unfitted GP, called
+    once per :meth:`fit`. In YAML (``conf/model/<task>.yaml``)::
+
+        gp: {_target_: gpreps.models.gp.SparseGP, _partial_: true, num_inducing: 40, ...}
+
+    so another class (a subclass of SparseGP, or any GP whose ``fit(X, Y)`` returns it with a
+    ``cache``, a :class:`~gpreps.models.gp.PredictiveCache`) or other options need no code.
+    For convenience ``gp`` may also be a plain dict of SparseGP options (no ``_target_``), as in
+    Python code and in the configs of runs saved before the injection, or None (the defaults).
+    One GP is built at construction, so bad options fail before any episode (ConfigError).
 
     Args:
         name: used in error messages and logs.
@@ -85,7 +98,7 @@ class GPNode(Node):
             are the input columns the outputs continue (default: the first D).
         angle_dims: output columns that are angles; their predictions are wrapped to (-pi, pi].
         max_points: subsample (deterministically, evenly) to at most this many training points.
-        gp: keyword arguments of SparseGP (num_inducing, approximation, ard, ...).
+        gp: the GP factory (see above), a dict of SparseGP options, or None.
         sample_scale: sampled transitions are ``mean + sample_scale * std * noise``; 1 (the
             default) draws from the GP's predictive as the paper does, 0 propagates the mean.
             Values below 1 temper the independent per-step draws, which a feedback controller in
@@ -99,7 +112,7 @@ class GPNode(Node):
         delta_dims: Sequence[int] | None = None,
         angle_dims: Sequence[int] = (),
         max_points: int | None = None,
-        gp: Mapping | None = None,
+        gp: Callable[..., Any] | Mapping | None = None,
         sample_scale: float = 1.0,
     ) -> None:
         self.name = name
@@ -110,12 +123,11 @@ class GPNode(Node):
         self.delta_dims = list(delta_dims) if delta_dims is not None else None
         self.angle_dims = list(angle_dims)
         self.max_points = max_points
-        self.gp_kwargs = dict(gp or {})
         if max_points is not None and int(max_points) < 1:
             raise ConfigError(f"node {name!r}: max_points={max_points!r} must be >= 1")
-        from gpreps.models.sparse_gp import SparseGP
+        from gpreps.models.gp import gp_factory
 
-        SparseGP(name=name, **self.gp_kwargs)  # validate the options now, before any episode
+        self.gp_factory = gp_factory(gp, name)  # builds one GP: bad options fail now
         self.model = None
         self._cache = None
         self._workspace = None
@@ -126,15 +138,13 @@ class GPNode(Node):
         return X[..., idx]
 
     def fit(self, X: torch.Tensor, Y: torch.Tensor) -> GPNode:
-        from gpreps.models.sparse_gp import SparseGP
-
         X, Y = X.to(torch.float64), Y.to(torch.float64)
         self._D = Y.shape[-1]
         if self.max_points and X.shape[0] > self.max_points:
             keep = torch.linspace(0, X.shape[0] - 1, self.max_points).round().long()
             X, Y = X[keep], Y[keep]
         target = Y - self._base(X) if self.delta else Y
-        self.model = SparseGP(name=self.name, **self.gp_kwargs).fit(X, target)
+        self.model = self.gp_factory(name=self.name).fit(X, target)
         self._cache = self.model.cache
         return self
 
@@ -146,7 +156,7 @@ class GPNode(Node):
         return self
 
     def predict(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        from gpreps.models.sparse_gp import cached_predict
+        from gpreps.models.gp.cache import cached_predict
 
         if self._cache is None:
             raise ModelFitError(f"node {self.name!r} is used before it was fitted")
@@ -156,7 +166,7 @@ class GPNode(Node):
         return mean, var
 
     def sample(self, X: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        from gpreps.models.sparse_gp import PredictWorkspace, sample_predictive
+        from gpreps.models.gp.cache import PredictWorkspace, sample_predictive
 
         if self._cache is None:
             raise ModelFitError(f"node {self.name!r} is used before it was fitted")

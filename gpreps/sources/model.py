@@ -19,7 +19,8 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import torch
 
@@ -158,27 +159,33 @@ class GPDirect(SampleSource):
 
     Args:
         num_samples: M artificial samples per update.
-        gp: keyword arguments of :class:`gpreps.models.sparse_gp.SparseGP`.
+        gp: the GP factory, ``gp(name="reward")`` a new unfitted GP, injected from the YAML
+            (``{_target_: gpreps.models.gp.SparseGP, _partial_: true, ...}``); or a plain dict
+            of :class:`gpreps.models.gp.SparseGP` options, or None (its defaults), as for
+            :class:`gpreps.models.graph.GPNode`. Checked at construction (ConfigError).
         context_model: mu-hat (``TaskContexts`` by default).
     """
 
     def __init__(
-        self, num_samples: int = 500, gp: Mapping | None = None, context_model=None
+        self,
+        num_samples: int = 500,
+        gp: Callable[..., Any] | Mapping | None = None,
+        context_model=None,
     ) -> None:
+        from gpreps.models.gp import gp_factory
+
         check_positive("algorithm.source.num_samples (M)", num_samples)
         self.M = int(num_samples)
-        self.gp_kwargs = dict(gp or {})
+        self.gp_factory = gp_factory(gp, "reward")  # builds one GP: bad options fail now
         self.context_model = context_model if context_model is not None else TaskContexts()
 
     def draw(self, episodes, policy, task, generator) -> SampleSet:
-        from gpreps.models.sparse_gp import SparseGP
-
         X = torch.cat(
             [torch.stack([e.context for e in episodes]), torch.stack([e.omega for e in episodes])],
             -1,
         ).to(torch.float64)
         y = torch.tensor([[e.reward] for e in episodes], dtype=torch.float64)
-        gp = SparseGP(name="reward", **self.gp_kwargs).fit(X, y)
+        gp = self.gp_factory(name="reward").fit(X, y)
         self.context_model.fit(X[:, : task.context_dim], task)
         contexts = self.context_model.sample(self.M, generator)
         with torch.no_grad():

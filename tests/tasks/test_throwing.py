@@ -239,7 +239,7 @@ def test_balance_measures_of_a_static_lean(task):
     for measure in ("com", "capture_point", "cop"):
         exc = task.balance_excess(out, measure)
         torch.testing.assert_close(exc, torch.full_like(exc, x_com - task.toe))
-    with pytest.raises(Exception, match="balance='zmp'"):
+    with pytest.raises(ConfigError, match="balance='zmp'"):
         ThrowingTask(balance="zmp")
 
 
@@ -283,7 +283,7 @@ def test_per_joint_initial_exploration(task):
     assert float(scale[-1]) == 0.07
     std = task.initial_policy().Sigma.diagonal().sqrt()
     torch.testing.assert_close(std, scale)
-    with pytest.raises(Exception, match="initial_weight_std"):
+    with pytest.raises(ConfigError, match="initial_weight_std"):
         ThrowingTask(initial_weight_std=[0.1, 0.1])
 
 

@@ -1,4 +1,4 @@
-"""Tests of gpreps.models.sparse_gp: the cache against GPyTorch and closed forms, fitting, errors.
+"""Tests of gpreps.models.gp: the cache against GPyTorch and closed forms, fitting, errors.
 
 Tolerances (stated once, used below):
 
@@ -24,8 +24,7 @@ import pytest
 import torch
 
 from gpreps.errors import ConfigError, ModelFitError, ShapeError
-from gpreps.models import sparse_gp
-from gpreps.models.sparse_gp import (
+from gpreps.models.gp import (
     JitterWarning,
     NonFiniteDataError,
     PredictiveCache,
@@ -34,6 +33,8 @@ from gpreps.models.sparse_gp import (
     SparseGPMarginalLogLikelihood,
     cached_predict,
 )
+from gpreps.models.gp.kernels import _SparseGPModel
+from gpreps.models.gp.model import _init_inducing
 
 RTOL64 = 1e-6
 TOL32 = 5e-3
@@ -106,7 +107,7 @@ def _perturbed_model(approx: str, shared: bool, ard: bool, seed: int = 0):
     gp = SparseGP(num_inducing=15, approximation=approx, shared_kernel=shared, ard=ard)
     Xs = (X - X.mean(0)) / X.std(0)
     Ys = (Y - Y.mean(0)) / Y.std(0)
-    model = gp._build_model(Xs, Ys, sparse_gp._init_inducing(Xs, 15, seed), 1e-6)
+    model = gp._build_model(Xs, Ys, _init_inducing(Xs, 15, seed), 1e-6)
     with torch.no_grad():
         for p in model.parameters():
             p.add_(0.3 * torch.randn(p.shape, generator=g, dtype=p.dtype))
@@ -141,7 +142,7 @@ def test_fit_trains_without_gpytorch_forward(monkeypatch):
     def boom(*args, **kwargs):
         raise AssertionError("GPyTorch model evaluated during fit")
 
-    monkeypatch.setattr(sparse_gp._SparseGPModel, "__call__", boom)
+    monkeypatch.setattr(_SparseGPModel, "__call__", boom)
     for approx in ("fitc", "vfe"):
         X, Y, _ = _data(n=30)
         gp = SparseGP(num_inducing=6, approximation=approx, iterations=3).fit(X, Y)
@@ -150,44 +151,19 @@ def test_fit_trains_without_gpytorch_forward(monkeypatch):
 
 def test_fit_sets_and_restores_num_threads(monkeypatch):
     seen = []
-    real = sparse_gp.SparseGP._fit
+    real = SparseGP._fit
 
     def spy(self, X, Y):
         seen.append(torch.get_num_threads())
         return real(self, X, Y)
 
-    monkeypatch.setattr(sparse_gp.SparseGP, "_fit", spy)
+    monkeypatch.setattr(SparseGP, "_fit", spy)
     X, Y, _ = _data(n=20)
     before = torch.get_num_threads()  # 1 in these tests (conftest)
     for threads in (2, None, 1):
         SparseGP(num_inducing=4, iterations=2, num_threads=threads).fit(X, Y)
         assert torch.get_num_threads() == before
     assert seen == [2, before, 1]
-
-
-def test_adam_matches_torch_adam_bitwise():
-    g = torch.Generator().manual_seed(0)
-    target = torch.randn(5, 3, generator=g, dtype=torch.float64)
-    init = [
-        torch.randn(5, 3, generator=g, dtype=torch.float64),
-        torch.zeros(2, dtype=torch.float64),
-    ]
-
-    def loss_fn(a, b, k):  # b is unused every third step (no gradient: Adam skips it)
-        loss = ((a - target) ** 4).sum()
-        return loss if k % 3 == 0 else loss + (b - 1.0).square().sum() * a.sum().abs()
-
-    ours = [p.clone().requires_grad_() for p in init]
-    opt = sparse_gp._Adam(ours, lr=0.05)
-    ref = [p.clone().requires_grad_() for p in init]
-    ref_opt = torch.optim.Adam(ref, lr=0.05)
-    for k in range(25):
-        opt.step(torch.autograd.grad(loss_fn(*ours, k), ours, allow_unused=True))
-        ref_opt.zero_grad(set_to_none=True)
-        loss_fn(*ref, k).backward()
-        ref_opt.step()
-    for a, b in zip(ours, ref, strict=True):
-        assert torch.equal(a, b)
 
 
 # ---------------------------------------------------------------------------- closed forms
