@@ -1,11 +1,13 @@
 # gpreps-train: compose one option per group, e.g. `gpreps-train task=cannon algorithm=reps seed=0`.
 defaults:
-  - _self_               # first, so that an experiment's values override the ones below
+  - _self_                   # first, so that an experiment's values override the ones below
   - task: cannon
   - algorithm: gpreps
-  - model: ${task}       # the task's forward-model graph (used by algorithm=gpreps)
+  - optional model: ${task}  # conf/model/<task>.yaml: the forward-model graph algorithm=gpreps needs;
+                             # optional, so model-free algorithms run a task without one
+                             # (model=<name>: another graph, model=null: none)
   - logger: tensorboard
-  - experiment: null     # a paper figure's overrides: experiment=<name> (conf/experiment/)
+  - experiment: null         # a paper figure's overrides: experiment=<name> (conf/experiment/)
 
 seed: 0
 

@@ -1,10 +1,18 @@
-"""Command-line entry points: ``gpreps-train`` (Hydra) and ``gpreps-eval``."""
+"""Command-line entry points: ``gpreps-train`` (Hydra) and ``gpreps-eval``.
+
+The config is ``conf/`` at the top of the checkout (editable install) or ``gpreps/conf/`` in a
+wheel (:data:`CONF_DIR`); a user's own tasks add their folder with ``--config-dir`` (see
+docs/own_task.md). Errors a user can make (a bad value, a missing forward-model YAML, a task
+``_target_`` that cannot be imported) end the command with one ``gpreps: error: ...`` line.
+"""
 
 from __future__ import annotations
 
 import argparse
 import csv
+import importlib
 import logging
+import re
 import sys
 from pathlib import Path
 
@@ -20,25 +28,121 @@ from gpreps.trainer import Trainer, derive_generator, load_policy
 
 log = logging.getLogger(__name__)
 
-#: the top-level ``conf/`` of the checkout (gpreps is installed editable by ``make install``)
-CONF_DIR = str(Path(__file__).resolve().parents[1] / "conf")
+
+def _find_conf_dir() -> str:
+    """``gpreps/conf`` of a wheel install, else the checkout's top-level ``conf/`` (editable)."""
+    package = Path(__file__).resolve().parent
+    for d in (package / "conf", package.parent / "conf"):
+        if (d / "config.yaml").is_file():
+            return str(d)
+    raise FileNotFoundError(f"gpreps' conf/config.yaml is neither in {package} nor beside it")
+
+
+#: the directory of ``config.yaml`` and its groups (task/, algorithm/, model/, logger/, ...)
+CONF_DIR = _find_conf_dir()
+
+
+def _one_line(text: str) -> str:
+    """A Hydra/OmegaConf message on one line (its ``full_key`` line and env-var hint dropped)."""
+    text = str(text).replace(", set env var HYDRA_FULL_ERROR=1 to see chained exception.", "")
+    lines = [s.strip() for s in text.splitlines()]
+    return " ".join(s for s in lines if s and not s.startswith("full_key:"))
+
+
+def _import_failure(target, e: InstantiationException) -> str:
+    """Why Hydra could not locate ``target``: the module that is missing, or the name the
+    module lacks."""
+    module, _, name = str(target).rpartition(".")
+    try:
+        found = importlib.import_module(module) if module else None
+    except Exception as exc:  # the module (or one it imports) is missing or broken
+        return f"{_one_line(exc)} (is its module installed, or its folder on PYTHONPATH?)"
+    if found is not None and not hasattr(found, name):
+        return f"module {module!r} ({getattr(found, '__file__', '?')}) has no {name!r}"
+    root = e
+    while root.__cause__ is not None:
+        root = root.__cause__
+    return _one_line(root)
 
 
 def _build(node: DictConfig, key: str, **kwargs):
-    """``instantiate`` that surfaces gpreps' own errors (naming the config key) unwrapped."""
+    """``instantiate`` that surfaces gpreps' own errors (naming the config key) unwrapped, and
+    any other failure as a one-line ConfigError (a ``_target_`` that cannot be imported names
+    the module that is missing)."""
     try:
         return instantiate(node, **kwargs)
     except InstantiationException as e:
         cause = e.__cause__
         while cause is not None and not isinstance(cause, GPREPSError):
             cause = cause.__cause__
-        if cause is None:
-            raise ConfigError(f"{key}: {e}") from e
-        raise type(cause)(f"{key}: {cause}") from e
+        if cause is not None:
+            raise type(cause)(f"{key}: {_one_line(cause)}") from e
+        if isinstance(e.__cause__, ImportError):  # Hydra could not locate the _target_
+            target = node.get("_target_") if isinstance(node, DictConfig) else None
+            raise ConfigError(
+                f"{key}._target_={target!r} cannot be imported: {_import_failure(target, e)}"
+            ) from e
+        raise ConfigError(f"{key}: {_one_line(e)}") from e
+
+
+_MODEL_REF = re.compile(r"\$\{\s*model\b")
+
+
+def _references_model(node) -> bool:
+    """Whether an (unresolved) config subtree interpolates ``${model}`` (e.g. ModelRollouts)."""
+    if isinstance(node, dict):
+        return any(_references_model(v) for v in node.values())
+    if isinstance(node, list):
+        return any(_references_model(v) for v in node)
+    return isinstance(node, str) and bool(_MODEL_REF.search(node))
+
+
+def _model_choice(cfg: DictConfig) -> tuple[str | None, bool, str | None]:
+    """(the model group's choice, whether the command line named it, the algorithm's choice),
+    from the Hydra config of the run (or ``cfg.hydra`` of a ``compose(return_hydra_config=True)``);
+    ``(None, False, None)`` where neither is there."""
+    try:
+        hydra_cfg = HydraConfig.get()
+    except ValueError:
+        hydra_cfg = cfg.get("hydra")
+    if hydra_cfg is None:
+        return None, False, None
+    choices = hydra_cfg.runtime.choices
+    given = any(
+        re.fullmatch(r"[~+]*model(@[^=]*)?(=.*)?", str(o)) for o in hydra_cfg.overrides.task
+    )
+    return choices.get("model"), given, choices.get("algorithm")
+
+
+def check_model_config(cfg: DictConfig) -> None:
+    """One-line ConfigError where the algorithm needs a forward-model graph (``${model}``) and
+    the config has none, or where ``model=<name>`` was given and ``conf/model/<name>.yaml`` was
+    not found. The model group is optional (``conf/config.yaml``): model-free algorithms run
+    for a task without a model YAML."""
+    if cfg.get("model") is not None:
+        return
+    choice, given, algorithm = _model_choice(cfg)
+    needs = _references_model(OmegaConf.to_container(cfg.algorithm, resolve=False))
+    if not (needs or (given and choice is not None)):
+        return
+    who = f"algorithm={algorithm}" if algorithm else "the algorithm"
+    if choice is None and given:  # model=null / ~model
+        raise ConfigError(
+            f"{who} samples from a forward model but model=null removed it; pick one with "
+            "model=<name> (conf/model/<name>.yaml)"
+        )
+    where = f"conf/model/{choice}.yaml" if choice else "conf/model/<task>.yaml"
+    if needs:
+        raise ConfigError(
+            f"{who} samples from a forward model, but {where} is not on the config search path "
+            "(add it to your --config-dir folder, or pick a graph with model=<name>)"
+        )
+    raise ConfigError(f"model={choice}: {where} is not on the config search path")
 
 
 def build_trainer(cfg: DictConfig, run_dir: str | Path) -> Trainer:
     """Instantiate every component of ``cfg`` and wire them into a Trainer (no episode runs)."""
+    check_model_config(cfg)
     task = _build(cfg.task, "task")
     algo = cfg.algorithm
     learner = _build(algo.learner, "algorithm.learner")
@@ -84,7 +188,8 @@ def summary_line(row: dict, run_dir: str | Path) -> str:
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
-def train(cfg: DictConfig) -> float:
+def train_job(cfg: DictConfig) -> float:
+    """One Hydra job: build the Trainer of ``cfg``, run it, print the summary line."""
     run_dir = HydraConfig.get().runtime.output_dir
     try:
         trainer = build_trainer(cfg, run_dir)
@@ -94,6 +199,16 @@ def train(cfg: DictConfig) -> float:
         raise SystemExit(2) from e
     print(summary_line(row, run_dir))
     return float(row.get("eval_reward", float("nan")))
+
+
+def train() -> None:
+    """``gpreps-train [--config-dir DIR] [overrides]``: Hydra's command line.
+
+    ``model=null`` (Hydra cannot set a config group to null) is read as ``~model``: no forward
+    model, which model-free algorithms do not need (and GPREPS reports in one line).
+    """
+    sys.argv[1:] = ["~model" if a == "model=null" else a for a in sys.argv[1:]]
+    train_job()
 
 
 # -- gpreps-eval --------------------------------------------------------------------------
@@ -121,11 +236,21 @@ def read_contexts(path: str | Path, names: list[str]) -> torch.Tensor:
     return torch.tensor(values, dtype=torch.float64)
 
 
-def evaluate_run(run_dir: str | Path, contexts: torch.Tensor, seed: int = 0) -> list[dict]:
-    """Run the saved policy mean of ``run_dir`` on ``contexts (E, C)``; one dict per context."""
+def load_run_task(run_dir: str | Path):
+    """The task of a gpreps-train run, rebuilt from its ``.hydra/config.yaml`` (a task of the
+    user's own module needs that module importable, as when training: PYTHONPATH)."""
+    cfg = OmegaConf.load(Path(run_dir) / ".hydra" / "config.yaml")
+    return _build(cfg.task, "task")
+
+
+def evaluate_run(
+    run_dir: str | Path, contexts: torch.Tensor, seed: int = 0, task=None
+) -> list[dict]:
+    """Run the saved policy mean of ``run_dir`` on ``contexts (E, C)``; one dict per context
+    (``task``: the run's task if already built, see :func:`load_run_task`)."""
     run_dir = Path(run_dir)
-    cfg = OmegaConf.load(run_dir / ".hydra" / "config.yaml")
-    task = instantiate(cfg.task)
+    if task is None:
+        task = load_run_task(run_dir)
     task.check_contexts(contexts)
     policy = load_policy(run_dir / "policy.pt")
     with torch.no_grad():
@@ -154,9 +279,9 @@ def evaluate(argv: list[str] | None = None) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator noise")
     a = p.parse_args(argv)
     try:
-        cfg = OmegaConf.load(Path(a.run_dir) / ".hydra" / "config.yaml")
-        names = list(instantiate(cfg.task).context_names)
-        rows = evaluate_run(a.run_dir, read_contexts(a.contexts, names), a.seed)
+        task = load_run_task(a.run_dir)
+        contexts = read_contexts(a.contexts, list(task.context_names))
+        rows = evaluate_run(a.run_dir, contexts, a.seed, task=task)
     except (GPREPSError, FileNotFoundError) as e:
         print(f"gpreps-eval: error: {e}", file=sys.stderr)
         raise SystemExit(2) from e

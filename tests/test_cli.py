@@ -5,8 +5,11 @@ import subprocess
 import sys
 
 import pytest
+from omegaconf import OmegaConf
 
-from gpreps.cli import evaluate
+import gpreps.cli as cli
+from gpreps.cli import _build, evaluate
+from gpreps.errors import ConfigError
 
 TRAIN = [sys.executable, "-m", "gpreps.cli"]
 
@@ -30,6 +33,7 @@ def run_dir(tmp_path_factory):
     assert out.returncode == 0, out.stderr
     assert "gpreps: after 40 real episodes" in out.stdout
     assert "tensorboard --logdir" in out.stdout
+    assert len(list((d / "episodes").glob("*.pt"))) == 40
     return d
 
 
@@ -62,6 +66,7 @@ def test_eval_rejects_wrong_columns(run_dir, tmp_path, capsys):
         ("algorithm.learner.epsilon=0", "epsilon=0"),
         ("trainer.num_threads=0", "trainer.num_threads=0"),
         ("trainer.num_threads=two", "trainer.num_threads='two'"),
+        ("model=nosuch", "conf/model/nosuch.yaml is not on the config search path"),
     ],
 )
 def test_bad_input_is_named_before_any_episode(tmp_path, override, message):
@@ -71,4 +76,30 @@ def test_bad_input_is_named_before_any_episode(tmp_path, override, message):
     )
     assert out.returncode != 0
     assert message in out.stderr
-    assert not list((d / "episodes").glob("*.pt")) if (d / "episodes").exists() else True
+    assert "Traceback" not in out.stderr
+    # named before the Trainer opened its episode store: nothing but Hydra's own files written
+    # (a good run writes episodes/000000.pt ..., see the run_dir fixture)
+    assert {p.name for p in d.glob("*")} <= {".hydra", "cli.log"}
+
+
+def test_model_null_means_no_model(monkeypatch):
+    """Hydra cannot set a group to null: gpreps-train reads ``model=null`` as ``~model``."""
+    seen = []
+    monkeypatch.setattr(cli, "train_job", lambda: seen.append(list(sys.argv[1:])))
+    monkeypatch.setattr(sys, "argv", ["gpreps-train", "algorithm=reps", "model=null"])
+    cli.train()
+    assert seen == [["algorithm=reps", "~model"]]
+
+
+@pytest.mark.parametrize(
+    "target,message",
+    [
+        ("no_such_module.Task", "No module named 'no_such_module' (is its module installed"),
+        ("gpreps.tasks.cannon.Nope", "module 'gpreps.tasks.cannon' ("),
+    ],
+)
+def test_a_target_that_cannot_be_imported_is_one_line(target, message):
+    with pytest.raises(ConfigError, match=r"task\._target_=") as e:
+        _build(OmegaConf.create({"_target_": target}), "task")
+    assert message in str(e.value)
+    assert "\n" not in str(e.value)
