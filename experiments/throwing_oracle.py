@@ -55,21 +55,19 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 from cmaes import CMA
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from scipy.optimize import minimize
 
-ROOT = Path(__file__).resolve().parents[1]
+from gpreps.cli import CONF_DIR
+
 
 
 def build_task(overrides: list[str]):
-    cfg = OmegaConf.load(ROOT / "conf" / "task" / "throwing.yaml")
-    for item in overrides:
-        key, value = item.split("=", 1)
-        cfg[key] = yaml.safe_load(value)
-    return instantiate(cfg)
+    """The throwing task of ``conf/task/throwing.yaml`` with ``key=value`` overrides."""
+    cfg = OmegaConf.load(Path(CONF_DIR) / "task" / "throwing.yaml")
+    return instantiate(OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides))))
 
 
 class Surrogate:
