@@ -63,7 +63,6 @@ from scipy.optimize import minimize
 from gpreps.cli import CONF_DIR
 
 
-
 def build_task(overrides: list[str]):
     """The throwing task of ``conf/task/throwing.yaml`` with ``key=value`` overrides."""
     cfg = OmegaConf.load(Path(CONF_DIR) / "task" / "throwing.yaml")
