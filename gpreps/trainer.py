@@ -65,6 +65,10 @@ def derive_generator(seed: int, purpose: str, index: int = 0) -> torch.Generator
 
 
 # -- policies on disk ----------------------------------------------------------------------
+#: modules that moved, for policy files written before (the class path is stored in the file)
+MOVED_MODULES = {"gpreps.crkr": "gpreps.learners.crkr"}
+
+
 def policy_to_dict(policy) -> dict[str, Any]:
     cls = type(policy)
     return {
@@ -81,7 +85,11 @@ def policy_from_dict(d: Any, source: str = "<dict>"):
     module, _, name = str(d["class"]).rpartition(".")
     if not module.startswith("gpreps."):
         raise StoreError(f"{source} names policy class {d['class']!r} outside gpreps")
-    cls = getattr(importlib.import_module(module), name)
+    module = MOVED_MODULES.get(module, module)  # files written before a module moved
+    try:
+        cls = getattr(importlib.import_module(module), name)
+    except (ImportError, AttributeError) as e:
+        raise StoreError(f"{source} names policy class {d['class']!r}, which gpreps lacks") from e
     return cls.from_state_dict(d["state"])
 
 

@@ -248,3 +248,24 @@ def test_extra_context_on_a_context_dependent_task_fails_before_any_episode(tmp_
     with pytest.raises(ConfigError, match="outcome_depends_on_context=True"):
         Trainer(Dependent(), ContextualREPS(), ExtraContext(), tmp_path / "run")
     assert not (tmp_path / "run").exists()
+
+
+def test_a_policy_file_written_before_the_learners_moved_still_loads():
+    """tests/data/crkr_policy_before_learners_move.pt was written at 3df3fa9 (class path
+    gpreps.crkr.CrKRPolicy, now gpreps.learners.crkr)."""
+    from gpreps.learners.crkr import CrKRPolicy
+
+    path = Path(__file__).parent / "data" / "crkr_policy_before_learners_move.pt"
+    policy = load_policy(path)
+    assert isinstance(policy, CrKRPolicy)
+    c = torch.tensor([[5.0, 1.0]], dtype=torch.float64)
+    assert policy.mean(c).shape == (1, policy.omega_dim)
+
+
+def test_a_policy_file_naming_a_missing_class_is_a_store_error(tmp_path):
+    from gpreps.trainer import POLICY_FORMAT
+
+    path = tmp_path / "policy.pt"
+    torch.save({"format": POLICY_FORMAT, "class": "gpreps.nosuch.Policy", "state": {}}, path)
+    with pytest.raises(StoreError, match="gpreps.nosuch.Policy"):
+        load_policy(path)

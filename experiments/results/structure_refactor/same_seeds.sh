@@ -1,0 +1,12 @@
+# Behaviour baseline for issue 11: the same seeds must give the same metrics.csv after the refactor.
+# usage: baseline.sh REPO OUTDIR
+cd $1; export PYTHONPATH=$1
+T=/work/main/.venv/bin/gpreps-train
+C="trainer.num_threads=1 trainer.progress=false logger=none seed=3"
+for a in gpreps gp_direct reps reps_extra_context crkr ccmaes gpreps_ccmaes; do
+  n=30; case $a in reps|reps_extra_context|crkr|ccmaes) n=300;; esac
+  $T task=cannon algorithm=$a trainer.max_episodes=$n $C hydra.run.dir=$2/cannon_$a > $2/cannon_$a.log 2>&1
+done
+$T task=throwing algorithm=gpreps trainer.max_episodes=12 $C hydra.run.dir=$2/throwing_gpreps > $2/throwing_gpreps.log 2>&1
+$T task=throwing algorithm=reps trainer.max_episodes=200 $C hydra.run.dir=$2/throwing_reps > $2/throwing_reps.log 2>&1
+echo BASELINE DONE
