@@ -71,17 +71,40 @@ def _imported_distributions(folder: Path) -> dict[str, set[str]]:
     return found
 
 
+#: modules of gpreps/ that belong to an extra (they import its packages lazily)
+EXTRA_MODULES = {
+    "hockey": {"gpreps/sim/hockey_scene.py", "gpreps/tasks/hockey.py", "gpreps/bench/hockey.py"},
+}
+
+
 def test_library_dependencies_are_what_gpreps_imports():
-    imported = set(_imported_distributions(ROOT / "gpreps")) - UNDECLARED
+    found = {
+        d: f for d, f in _imported_distributions(ROOT / "gpreps").items() if d not in UNDECLARED
+    }
+    extra_files = set().union(*EXTRA_MODULES.values())
+    imported = {d for d, files in found.items() if files - extra_files}
     declared = _declared()
     assert imported | RUNTIME_ONLY == declared, (
         f"imported by gpreps/ but not declared: {sorted(imported - declared)}; declared but "
         f"not imported: {sorted(declared - imported - RUNTIME_ONLY)} (move those to an extra)"
     )
+    for extra, files in EXTRA_MODULES.items():
+        only_there = {d for d, f in found.items() if f <= files and d not in declared}
+        assert only_there == _declared(extra), (extra, sorted(only_there))
+
+
+def test_the_hockey_extra_is_not_imported_by_import_gpreps():
+    code = (
+        "import sys, gpreps, gpreps.cli, gpreps.tasks.base, gpreps.trainer;"
+        "print(sorted({'pybullet', 'pytorch_kinematics'} & set(sys.modules)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
 
 
 @pytest.mark.parametrize(
-    "folder,extras", [("tests", ["test", "experiments"]), ("experiments", ["experiments"])]
+    "folder,extras",
+    [("tests", ["test", "experiments", "hockey"]), ("experiments", ["experiments", "hockey"])],
 )
 def test_tests_and_experiments_imports_are_declared(folder, extras):
     allowed = _declared().union(*(_declared(e) for e in extras))
@@ -99,6 +122,7 @@ def test_every_extra_is_used_or_named_for_a_feature():
     extras = PYPROJECT["project"]["optional-dependencies"]
     assert set(extras) == {"experiments", "slurm", "hockey", "test"}
     assert "gpreps[experiments]" in extras["test"]  # the tests run the experiments' scripts
+    assert "gpreps[hockey]" in extras["test"]  # and the hockey task
     assert not (_declared("hockey") | _declared("slurm")) & _declared()
     launchers = " ".join(p.read_text() for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
     assert "hydra/launcher: joblib" in launchers  # hydra-joblib-launcher (experiments)

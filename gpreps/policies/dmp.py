@@ -599,7 +599,7 @@ class DMPParameters:
         out: dict[str, Tensor] = {}
         for name, shape in self.shapes.items():
             if name in self.slices:
-                out[name] = omega[..., self.slices[name]].reshape(*batch, *shape)
+                out[name] = omega[..., self.slices[name]].reshape(tuple(batch) + tuple(shape))
             else:
                 d = self.defaults[name].to(dtype=omega.dtype, device=omega.device)
                 out[name] = d.expand(*batch, *shape)

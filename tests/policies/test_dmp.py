@@ -362,3 +362,14 @@ def test_layout_errors():
         layout.to_omega({"goal": torch.zeros(2)})
     with pytest.raises(ShapeError, match="weights"):
         layout.to_omega({"weights": torch.zeros(3, 3)})
+
+
+def test_from_omega_of_an_unbatched_omega_with_a_scalar_tau():
+    """An omega of shape (W,) (no batch) with tau, a scalar part, as the hockey task has."""
+    dmp = DMP(2, 3, execution_time=1.0, dt=0.01)
+    layout = DMPParameters(dmp, free=("goal", "goal_vel", "tau"))
+    omega = torch.tensor([0.1, 0.2, 0.3, 0.4, 0.9], dtype=torch.float64)
+    parts = layout.from_omega(omega)
+    assert parts["tau"].shape == () and float(parts["tau"]) == 0.9
+    torch.testing.assert_close(parts["goal"], omega[:2])
+    torch.testing.assert_close(layout.from_omega(omega[None])["goal_vel"][0], omega[2:4])

@@ -1,0 +1,533 @@
+"""Robot hockey with a KUKA iiwa in PyBullet (paper: "Robot Hockey with Simulated Environment").
+
+The robot (:class:`gpreps.sim.hockey_scene.HockeyScene`: base at the origin, a racket on the
+flange) shoots the *shooter* puck, which starts at ``shooter_start`` in reach, at the *target*
+puck, out of reach, so that the target moves a desired distance. Context ``s = [b_x, b_y, d*]``:
+the target puck's start (within 0.5 m of [2, 1] m in each coordinate: the box
+``context_low``/``context_high``) and the desired travel ``d*`` in [0, 1] m.
+
+Lower-level policy: one DMP per joint (``dmp_weights`` basis functions) whose shape weights are
+learned once by imitation of a demonstrated hit and then kept fixed; omega (15) = final joint
+positions (7, rad), final joint velocities (7, rad/s) and the time scaling tau (s), so the
+movement reaches y_f with velocity yd_f at t = tau and then settles at y_f (the DMP's goal is
+held after tau). The DMP starts from ``q_start`` (the demonstration's first pose) at rest and
+runs for ``movement_time`` s at ``control_dt``; the scene interpolates it to its time step
+(cubic Hermite on positions and velocities) and tracks it with joint position/velocity control.
+tau outside ``tau_range``, or a desired trajectory outside the joint limits, is clipped and
+flagged (``clipped``), never an error.
+
+The demonstration (:meth:`HockeyTask.demonstration`): a racket path in the horizontal plane at
+``demo_height`` (blade centre) along the aim line from the shooter puck towards ``demo_aim``:
+start ``demo_start`` m behind the contact point (blade face touching the puck) at rest, back
+swing ``demo_backswing`` m further back in ``demo_backswing_time`` s (min-jerk), then a quintic
+forward sweep through the puck to ``demo_follow`` m past the contact point, arriving with speed
+``demo_speed`` at t = ``demo_duration`` (zero acceleration at both ends); the blade faces the
+aim line and the flange axis points down throughout. Joint space by damped least-squares
+inverse kinematics (forward kinematics and Jacobians from pytorch-kinematics, solved for all
+path points at once from the start pose, with a null-space pull to it). The initial policy's
+mean is the omega that reproduces it (its final pose, final velocity and duration).
+
+Exploration (:meth:`HockeyTask.initial_policy`), per omega entry in physical units:
+``initial_goal_std`` (rad), ``initial_goal_vel_std`` (rad/s), ``initial_tau_std`` (a fraction
+of ``demo_duration``). At the final pose joints 1 and 7 (and 5) turn the blade, i.e. the aim, by
+1 rad/rad, joint 2 lifts the blade by 0.62 m/rad and joint 1's velocity sets the racket's speed
+along the aim (0.63 m/s per rad/s), hence the defaults: 50 shots sampled at the grid centre
+fan out over 37-51 degrees (10 to 90%; the target starts span 24-62), 98% strike the shooter,
+26% hit the target and move it 0.06-1.4 m, the blade's lower edge stays >= 2 mm above the
+floor (6-25 mm at the strike) and no trajectory is clipped. The mean hits the target for the
+three target starts on the aim line (eval hit rate 0.33, eval_error 0.52 m). CMA-ES on omega
+per evaluation context reaches a mean error of 5 mm (at most 2.3 cm), every context hit
+(``experiments/hockey_oracle.py``).
+
+Reward (paper): ``r = -distance_weight * min_t ||p_shooter(t) - p_target(t)||^2 -
+travel_weight * (d* - d)^2`` (:meth:`HockeyTask.min_distance`: the closest approach between
+the recorded samples, at least ``2 puck_radius``) with ``d = ||p_target(T) - p_target(0)||``;
+``error = |d* - d|`` (m); flag ``hit``: the minimum centre distance is at most ``2 puck_radius
++ hit_tolerance``; flag ``clipped`` (above). Episode: ``duration`` s (``episode_duration``),
+pucks recorded every ``control_dt``.
+
+Symbols: ``T = duration / control_dt`` recording intervals, ``Ta = movement_time /
+control_dt`` control steps; outcome fields ``shooter, target: (B..., T+1, 4)`` (x, y, vx, vy),
+``contact: (B..., T, 2)`` (interval k: [robot touched the shooter, pucks touched]), ``q, qd:
+(B..., Ta+1, 7)``, ``racket: (B..., Ta+1, 6)`` (blade centre position and velocity),
+``clipped: (B...,)``, ``tilt: (B...,)`` (largest puck tilt, rad), ``blade_low: (B...,)`` (the
+blade's lowest point during the movement, m; flag ``floor`` where < 0). Every constant is in
+``conf/task/hockey.yaml``; pybullet and pytorch-kinematics (``gpreps[hockey]``) are imported
+when the task is built, not with ``gpreps``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+
+from gpreps.errors import ConfigError, NonFiniteError
+from gpreps.policies.dmp import DMP, DMPParameters
+from gpreps.policies.upper import LinearGaussianPolicy
+from gpreps.sim.hockey_scene import HockeyScene
+from gpreps.tasks.base import Outcome, Task
+
+__all__ = ["HockeyTask", "hermite_upsample", "quintic_profile"]
+
+
+def quintic_profile(
+    t: torch.Tensor, duration: float, s0: float, s1: float, v1: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The quintic from ``s0`` at rest to ``s1`` with velocity ``v1`` in ``duration`` s, zero
+    acceleration at both ends: ``(s, sd)`` at the times ``t`` (clamped to [0, duration])."""
+    sig = (t / duration).clamp(0.0, 1.0)
+    L, V = s1 - s0, v1 * duration
+    c3, c4, c5 = 10 * L - 4 * V, -15 * L + 7 * V, 6 * L - 3 * V
+    s = s0 + sig**3 * (c3 + sig * (c4 + sig * c5))
+    sd = sig**2 * (3 * c3 + sig * (4 * c4 + sig * 5 * c5)) / duration
+    return s, sd
+
+
+def hermite_upsample(y: torch.Tensor, yd: torch.Tensor, dt: float, n: int) -> torch.Tensor:
+    """``(S + 1, D)`` samples every ``dt`` with velocities -> ``(n S + 1, D)`` every ``dt / n``
+    (cubic Hermite: positions and velocities match at the samples)."""
+    if n == 1:
+        return y
+    s = torch.arange(n, dtype=y.dtype) / n  # (n,)
+    h00 = 2 * s**3 - 3 * s**2 + 1
+    h10 = s**3 - 2 * s**2 + s
+    h01 = -2 * s**3 + 3 * s**2
+    h11 = s**3 - s**2
+    y0, y1, v0, v1 = y[:-1, None], y[1:, None], yd[:-1, None] * dt, yd[1:, None] * dt
+    fine = h00[:, None] * y0 + h10[:, None] * v0 + h01[:, None] * y1 + h11[:, None] * v1
+    return torch.cat([fine.reshape(-1, y.shape[-1]), y[-1:]], 0)
+
+
+class HockeyTask(Task):
+    """Robot hockey (module docstring). A noise-free simulator: ``batch_execution``."""
+
+    batch_execution = True
+
+    def __init__(
+        self,
+        context_names: Sequence[str] = ("target_x", "target_y", "distance"),
+        context_low: Sequence[float] = (1.5, 0.5, 0.0),
+        context_high: Sequence[float] = (2.5, 1.5, 1.0),
+        eval_grid: Sequence[int] = (3, 3, 3),
+        # the scene
+        robot_urdf: str = "kuka_iiwa/model.urdf",
+        flange_link: str = "lbr_iiwa_link_7",
+        racket_offset: float = 0.17,
+        racket_size: Sequence[float] = (0.02, 0.16, 0.06),
+        racket_mass: float = 0.3,
+        racket_friction: float = 0.5,
+        racket_restitution: float = 0.8,
+        puck_radius: float = 0.04,
+        puck_height: float = 0.03,
+        puck_mass: float = 0.17,
+        puck_friction: float = 0.1,
+        puck_contact_friction: float = 0.2,
+        puck_restitution: float = 0.9,
+        puck_angular_damping: float = 0.5,
+        puck_tilt_inertia: float = 1000.0,
+        floor_restitution: float = 0.0,
+        shooter_start: Sequence[float] = (0.5, -0.4),
+        gravity: float = 9.81,
+        control_dt: float = 0.01,
+        substeps: int = 2,
+        solver_iterations: int = 30,
+        position_gain: float = 0.3,
+        velocity_gain: float = 1.0,
+        joint_margin: float = 0.02,
+        rest_speed: float = 1e-3,
+        settle_steps: int = 100,
+        handoff_clearance: float = 0.05,
+        # the episode and the DMP
+        duration: float = 4.0,
+        movement_time: float = 1.2,
+        dmp_weights: int = 10,
+        tau_range: Sequence[float] = (0.5, 1.0),
+        # the demonstration
+        demo_aim: Sequence[float] = (2.0, 1.0),
+        demo_height: float = 0.045,
+        demo_start: float = 0.25,
+        demo_backswing: float = 0.1,
+        demo_backswing_time: float = 0.3,
+        demo_follow: float = 0.05,
+        demo_speed: float = 1.4,
+        demo_duration: float = 0.8,
+        ik_seed: Sequence[float] = (-0.4, 1.1, -0.45, -1.35, 0.55, 0.85, 1.35),
+        ik_iterations: int = 200,
+        ik_damping: float = 0.01,
+        # exploration of the initial policy
+        initial_goal_std: Sequence[float] = (0.08, 0.005, 0.02, 0.01, 0.03, 0.02, 0.12),
+        initial_goal_vel_std: Sequence[float] = (0.3, 0.05, 0.1, 0.05, 0.1, 0.1, 0.3),
+        initial_tau_std: float = 0.05,
+        # scoring
+        distance_weight: float = 1.0,
+        travel_weight: float = 1.0,
+        hit_tolerance: float = 0.001,
+    ) -> None:
+        super().__init__(context_names, context_low, context_high, eval_grid)
+        if self.context_dim != 3:
+            raise ConfigError(f"context_names={list(context_names)} must name [b_x, b_y, d*]")
+        self.control_dt = float(control_dt)
+        if int(substeps) < 1:
+            raise ConfigError(f"substeps={substeps!r} must be >= 1")
+        self.substeps = int(substeps)
+        for name, v in (("control_dt", control_dt), ("duration", duration)):
+            if not (float(v) > 0 and math.isfinite(float(v))):
+                raise ConfigError(f"{name}={v!r} must be a finite number > 0")
+        self.steps = int(round(duration / control_dt))  # recording intervals T
+        self.arm_steps = int(round(movement_time / control_dt))  # control steps Ta
+        if not 2 <= self.arm_steps <= self.steps:
+            raise ConfigError(
+                f"movement_time={movement_time!r} must be at least 2 control steps and at most "
+                f"duration={duration!r}"
+            )
+        self.movement_time = self.arm_steps * self.control_dt
+        lo, hi = (float(v) for v in tau_range)
+        if not (0 < lo <= hi <= self.movement_time):
+            raise ConfigError(
+                f"tau_range={list(tau_range)!r} must satisfy 0 < min <= max <= movement_time="
+                f"{self.movement_time}"
+            )
+        self.tau_range = (lo, hi)
+        self.episode_duration = self.steps * self.control_dt
+        self.scene = HockeyScene(
+            robot_urdf=robot_urdf,
+            flange_link=flange_link,
+            racket_offset=racket_offset,
+            racket_size=racket_size,
+            racket_mass=racket_mass,
+            racket_friction=racket_friction,
+            racket_restitution=racket_restitution,
+            puck_radius=puck_radius,
+            puck_height=puck_height,
+            puck_mass=puck_mass,
+            puck_friction=puck_friction,
+            puck_contact_friction=puck_contact_friction,
+            puck_restitution=puck_restitution,
+            puck_angular_damping=puck_angular_damping,
+            puck_tilt_inertia=puck_tilt_inertia,
+            floor_restitution=floor_restitution,
+            shooter_start=shooter_start,
+            q_start=[0.0] * 7,  # set from the demonstration below
+            gravity=gravity,
+            time_step=self.control_dt / self.substeps,
+            solver_iterations=solver_iterations,
+            position_gain=position_gain,
+            velocity_gain=velocity_gain,
+            joint_margin=joint_margin,
+            record_every=self.substeps,
+            rest_speed=rest_speed,
+            settle_steps=settle_steps,
+            handoff_clearance=handoff_clearance,
+        )
+        self.puck_radius = float(puck_radius)
+        self.shooter_start = [float(v) for v in shooter_start]
+        self.demo = dict(
+            aim=[float(v) for v in demo_aim],
+            height=float(demo_height),
+            start=float(demo_start),
+            backswing=float(demo_backswing),
+            backswing_time=float(demo_backswing_time),
+            follow=float(demo_follow),
+            speed=float(demo_speed),
+            duration=float(demo_duration),
+        )
+        if len(self.demo["aim"]) != 2:
+            raise ConfigError(f"demo_aim={list(demo_aim)!r} must be (x, y)")
+        if not 0 < self.demo["backswing_time"] < self.demo["duration"] <= hi:
+            raise ConfigError(
+                f"demo_backswing_time={demo_backswing_time!r} < demo_duration="
+                f"{demo_duration!r} <= tau_range max {hi} must hold"
+            )
+        if len(ik_seed) != 7:
+            raise ConfigError(f"ik_seed={list(ik_seed)!r} must hold 7 joint angles")
+        self.ik_seed = torch.tensor([float(v) for v in ik_seed], dtype=torch.float64)
+        self.ik_iterations = int(ik_iterations)
+        self.ik_damping = float(ik_damping)
+        self.chain = self.scene.kinematic_chain(torch.float64)
+        limits = self.chain.get_joint_limits()
+        self.joint_lower = torch.as_tensor(limits[0], dtype=torch.float64)
+        self.joint_upper = torch.as_tensor(limits[1], dtype=torch.float64)
+
+        self.dmp = DMP(
+            7,
+            int(dmp_weights),
+            execution_time=self.demo["duration"],
+            dt=self.control_dt,
+            run_time=self.movement_time,
+        )
+        # the demonstration, imitated once; its first pose is where every episode starts
+        self.demo_q = self.demonstration()
+        self.q_start = self.demo_q[0].clone()
+        self.scene.q_start = self.q_start.tolist()
+        self.weights = self.dmp.imitate(self.demo_q, self.control_dt)
+        self.params = DMPParameters(
+            self.dmp, free=("goal", "goal_vel", "tau"), defaults={"weights": self.weights}
+        )
+        bc = self.dmp.boundary_conditions(self.demo_q, self.control_dt)
+        self._initial_omega = self.params.to_omega(
+            {"goal": bc["goal"], "goal_vel": bc["goal_vel"], "tau": bc["tau"]}
+        )
+
+        std = {
+            "initial_goal_std": initial_goal_std,
+            "initial_goal_vel_std": initial_goal_vel_std,
+        }
+        for name, v in std.items():
+            vals = [float(x) for x in v]
+            if len(vals) != 7 or not all(x > 0 and math.isfinite(x) for x in vals):
+                raise ConfigError(f"{name}={list(v)!r} must be 7 finite numbers > 0 (one a joint)")
+        if not (float(initial_tau_std) > 0):
+            raise ConfigError(f"initial_tau_std={initial_tau_std!r} must be > 0 (a fraction)")
+        self.initial_std = torch.tensor(
+            [*map(float, initial_goal_std), *map(float, initial_goal_vel_std)]
+            + [float(initial_tau_std) * self.demo["duration"]],
+            dtype=torch.float64,
+        )
+        self.distance_weight = float(distance_weight)
+        self.travel_weight = float(travel_weight)
+        self.hit_tolerance = float(hit_tolerance)
+
+    # -- sizes -------------------------------------------------------------------------
+    @property
+    def omega_dim(self) -> int:
+        return self.params.omega_dim
+
+    @property
+    def omega_names(self) -> list[str]:
+        return self.params.names
+
+    # -- contexts ----------------------------------------------------------------------
+    def check_contexts(self, contexts: torch.Tensor, name: str = "contexts") -> None:
+        """Shape (base class), then the box: a ConfigError naming the first value outside."""
+        super().check_contexts(contexts, name)
+        c = contexts.detach().to(torch.float64).reshape(-1, self.context_dim)
+        lo, hi = self.context_low, self.context_high
+        tol = 1e-9 * (1.0 + torch.maximum(lo.abs(), hi.abs()))
+        bad = ~torch.isfinite(c) | (c < lo - tol) | (c > hi + tol)
+        if bool(bad.any()):
+            i, j = (int(v) for v in torch.nonzero(bad)[0])
+            raise ConfigError(
+                f"{name}[{i}] has {self.context_names[j]}={float(c[i, j])!r} outside the context "
+                f"box [{float(lo[j])}, {float(hi[j])}]"
+            )
+
+    # -- the demonstration and the initial policy ----------------------------------------
+    def aim_direction(self, aim: Sequence[float] | None = None) -> torch.Tensor:
+        """The unit vector ``(2,)`` from the shooter puck's start towards ``aim``."""
+        aim = self.demo["aim"] if aim is None else aim
+        u = torch.tensor(aim, dtype=torch.float64) - torch.tensor(self.shooter_start)
+        return u / u.norm()
+
+    def racket_path(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The demonstrated blade-centre path at the control steps of the demonstration:
+        positions ``(S + 1, 3)``, velocities ``(S + 1, 3)`` and the blade's rotation ``(3, 3)``
+        (columns: face normal = aim direction, blade width, flange axis = down)."""
+        d = self.demo
+        u = self.aim_direction()
+        steps = int(round(d["duration"] / self.control_dt))
+        t = torch.arange(steps + 1, dtype=torch.float64) * self.control_dt
+        a, b, tb = d["start"], d["backswing"], d["backswing_time"]
+        back, back_d = quintic_profile(t, tb, -a, -(a + b), 0.0)
+        fwd, fwd_d = quintic_profile(t - tb, d["duration"] - tb, -(a + b), d["follow"], d["speed"])
+        s = torch.where(t <= tb, back, fwd)
+        sd = torch.where(t <= tb, back_d, fwd_d)
+        contact = (
+            torch.tensor(self.shooter_start, dtype=torch.float64)
+            - (self.puck_radius + self.scene.racket_size[0] / 2) * u
+        )
+        pos = torch.zeros(steps + 1, 3, dtype=torch.float64)
+        pos[:, :2] = contact + s[:, None] * u
+        pos[:, 2] = d["height"]
+        vel = torch.zeros_like(pos)
+        vel[:, :2] = sd[:, None] * u
+        x = torch.tensor([u[0], u[1], 0.0], dtype=torch.float64)
+        z = torch.tensor([0.0, 0.0, -1.0], dtype=torch.float64)
+        rot = torch.stack([x, torch.linalg.cross(z, x), z], 1)
+        return pos, vel, rot
+
+    def forward_kinematics(self, q: torch.Tensor) -> torch.Tensor:
+        """Blade-centre poses ``(B..., 4, 4)`` of joint positions ``q (B..., 7)``."""
+        shape = q.shape[:-1]
+        m = self.chain.forward_kinematics(q.reshape(-1, 7).to(torch.float64)).get_matrix()
+        return m.reshape(*shape, 4, 4)
+
+    def inverse_kinematics(
+        self, pos: torch.Tensor, rot: torch.Tensor, q0: torch.Tensor, rest: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Damped least squares for the blade poses ``pos (N, 3)``, ``rot (3, 3)`` from ``q0
+        (N, 7)``, with a null-space pull towards ``rest (7,)``; returns ``q (N, 7)`` and the
+        final pose errors ``(N,)`` (position m + orientation rad)."""
+        q = q0.clone()
+        eye6 = torch.eye(6, dtype=torch.float64)
+        eye7 = torch.eye(7, dtype=torch.float64)
+        lam2 = self.ik_damping**2
+        lo, hi = self.joint_lower + 0.05, self.joint_upper - 0.05
+        for _ in range(self.ik_iterations):
+            J, T = self.chain.jacobian(q, ret_eef_pose=True)
+            R = T[:, :3, :3]
+            e_p = pos - T[:, :3, 3]
+            e_o = 0.5 * torch.linalg.cross(R, rot.expand_as(R), dim=1).sum(-1)
+            e = torch.cat([e_p, e_o], -1)
+            JJt = J @ J.transpose(1, 2) + lam2 * eye6
+            Jp = J.transpose(1, 2) @ torch.linalg.inv(JJt)
+            null = eye7 - Jp @ J
+            dq = (Jp @ e[..., None])[..., 0] + 0.1 * (null @ (rest - q)[..., None])[..., 0]
+            q = torch.minimum(torch.maximum(q + dq, lo), hi)
+        J, T = self.chain.jacobian(q, ret_eef_pose=True)
+        R = T[:, :3, :3]
+        err_p = (pos - T[:, :3, 3]).norm(dim=-1)
+        err_o = 0.5 * torch.linalg.cross(R, rot.expand_as(R), dim=1).sum(-1).norm(dim=-1)
+        return q, err_p + err_o
+
+    def demonstration(self) -> torch.Tensor:
+        """The demonstrated joint trajectory ``(S + 1, 7)`` every ``control_dt`` (IK of
+        :meth:`racket_path`). ConfigError if the IK does not reach the path within 1 mm."""
+        pos, _, rot = self.racket_path()
+        q0, err0 = self.inverse_kinematics(pos[:1], rot, self.ik_seed[None], self.ik_seed)
+        q, err = self.inverse_kinematics(pos, rot, q0.expand(pos.shape[0], 7), q0[0])
+        worst = float(err.max())
+        if not worst < 1e-3:
+            raise ConfigError(
+                f"the demonstration's racket path is out of reach: inverse kinematics is "
+                f"{worst:.3g} off (shooter_start={self.shooter_start}, demo_* in the task YAML)"
+            )
+        return q
+
+    def initial_omega(self) -> torch.Tensor:
+        """The omega ``(15,)`` that reproduces the demonstration."""
+        return self._initial_omega.clone()
+
+    def initial_policy(self) -> LinearGaussianPolicy:
+        """Mean: the demonstration's omega; std per entry in physical units
+        (``initial_goal_std`` rad, ``initial_goal_vel_std`` rad/s, ``initial_tau_std`` a
+        fraction of ``demo_duration``)."""
+        return LinearGaussianPolicy.isotropic(
+            self.initial_omega(), self.initial_std, context_dim=self.context_dim
+        )
+
+    # -- the system --------------------------------------------------------------------
+    def desired(self, omega: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, bool]:
+        """The DMP's desired joint positions and velocities ``(Ta + 1, 7)`` of one omega
+        ``(15,)`` (tau clipped to ``tau_range``) and whether tau was clipped."""
+        omega = omega.to(torch.float64)
+        tau = omega[-1]
+        lo, hi = self.tau_range
+        clipped = not bool(lo <= float(tau) <= hi)
+        omega = torch.cat([omega[:-1], tau.clamp(lo, hi)[None]])
+        y, yd, _ = self.params.rollout(omega[None], self.q_start[None])
+        return y[0], yd[0], clipped
+
+    def _episode(self, context: torch.Tensor, omega: torch.Tensor) -> dict[str, torch.Tensor]:
+        y, yd, tau_clipped = self.desired(omega)
+        fine = hermite_upsample(y, yd, self.control_dt, self.substeps)
+        res = self.scene.run(
+            [float(context[0]), float(context[1])], fine.numpy(), self.steps * self.substeps
+        )
+
+        def t(a):
+            return torch.as_tensor(a, dtype=torch.float64)
+
+        return {
+            "shooter": t(res.shooter),
+            "target": t(res.target),
+            "contact": t(res.contact),
+            "q": t(res.q),
+            "qd": t(res.qd),
+            "racket": t(res.racket),
+            "clipped": t(float(res.clipped or tau_clipped)),
+            "tilt": t(res.tilt),
+            "blade_low": t(res.blade_low),
+        }
+
+    def simulate(
+        self, contexts: torch.Tensor, omegas: torch.Tensor, generator: torch.Generator | None = None
+    ) -> Outcome:
+        """Episodes item by item on the one scene (noise-free: ``generator`` is unused)."""
+        self.check_contexts(contexts)
+        self.check_omegas(omegas)
+        batch = contexts.shape[:-1]
+        if omegas.shape[:-1] != batch:
+            raise ConfigError(
+                f"contexts {tuple(contexts.shape)} and omegas {tuple(omegas.shape)} must have "
+                "the same batch shape"
+            )
+        c = contexts.detach().to("cpu", torch.float64).reshape(-1, self.context_dim)
+        w = omegas.detach().to("cpu", torch.float64).reshape(-1, self.omega_dim)
+        bad = ~torch.isfinite(w).all(-1)
+        if bool(bad.any()):
+            raise NonFiniteError(f"omegas[{int(torch.nonzero(bad)[0])}] has non-finite entries")
+        items = [self._episode(c[k], w[k]) for k in range(c.shape[0])]
+        return {
+            f: torch.stack([it[f] for it in items]).reshape(*batch, *items[0][f].shape)
+            for f in items[0]
+        }
+
+    # -- scoring -----------------------------------------------------------------------
+    def min_distance(self, outcome: Outcome) -> torch.Tensor:
+        """The pucks' smallest centre distance (m) during the play ``(B...,)``.
+
+        Between two samples each puck moves on from the first with its velocity (the closest
+        approach of the relative motion within the ``control_dt`` interval), so a touch is
+        found whatever the sampling phase; the result is clipped from below at ``2
+        puck_radius`` (rigid pucks do not overlap: a hit is exactly 2 r, a miss more)."""
+        rel = outcome["shooter"] - outcome["target"]  # (B..., T+1, 4)
+        p, v = rel[..., :-1, :2], rel[..., :-1, 2:]
+        t = (-(p * v).sum(-1) / (v * v).sum(-1).clamp_min(1e-12)).clamp(0.0, self.control_dt)
+        d = (p + t[..., None] * v).norm(dim=-1).amin(-1)
+        d = torch.minimum(d, rel[..., -1, :2].norm(dim=-1))
+        return d.clamp_min(2 * self.puck_radius)
+
+    def travel(self, outcome: Outcome) -> torch.Tensor:
+        """The distance d (m) the target puck moved, start to end ``(B...,)``."""
+        target = outcome["target"]
+        return (target[..., -1, :2] - target[..., 0, :2]).norm(dim=-1)
+
+    def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
+        return (contexts[..., 2].to(outcome["target"]) - self.travel(outcome)).abs()
+
+    def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
+        d_min = self.min_distance(outcome)
+        return (
+            -self.distance_weight * d_min**2
+            - self.travel_weight * self.error(outcome, contexts) ** 2
+        )
+
+    def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``hit``: the pucks came within ``2 puck_radius + hit_tolerance``; ``clipped``: the
+        DMP left the joint limits or tau its range; ``floor``: the blade went through the floor
+        (the robot does not collide with it). An outcome without ``clipped`` or ``blade_low``
+        (a prediction) counts 0 for that flag."""
+        d_min = self.min_distance(outcome)
+        hit = (d_min <= 2 * self.puck_radius + self.hit_tolerance).to(d_min.dtype)
+        clipped = outcome.get("clipped", torch.zeros_like(d_min)).to(d_min.dtype)
+        low = outcome.get("blade_low", torch.ones_like(d_min))
+        return {"hit": hit, "clipped": clipped, "floor": (low < 0).to(d_min.dtype)}
+
+    def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``travel``: d (m); ``min_distance``: the pucks' smallest centre distance (m)."""
+        return {"travel": self.travel(outcome), "min_distance": self.min_distance(outcome)}
+
+    # -- helpers for the forward models ------------------------------------------------
+    @staticmethod
+    def state_after_travel(
+        puck: torch.Tensor, distance: float
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The first recorded state of a puck ``(B..., T+1, 4)`` at least ``distance`` m from
+        its start: ``(state (B..., 4), index (B...,))``; index -1 (and the last state) where it
+        never got that far (the paper's racket-puck model predicts the shooter's state after
+        20 cm)."""
+        far = (puck[..., :2] - puck[..., :1, :2]).norm(dim=-1) >= distance
+        idx = far.to(torch.uint8).argmax(-1)
+        idx = torch.where(far.any(-1), idx, torch.full_like(idx, puck.shape[-2] - 1))
+        state = puck.gather(-2, idx[..., None, None].expand(*idx.shape, 1, 4))[..., 0, :]
+        return state, torch.where(far.any(-1), idx, torch.full_like(idx, -1))
+
+    @staticmethod
+    def first_contact(outcome: Outcome, column: int) -> torch.Tensor:
+        """The first recording interval ``(B...,)`` with contact ``column`` (0: robot-shooter,
+        1: puck-puck), -1 where there is none (the contact happened after sample k, by k + 1)."""
+        c = outcome["contact"][..., column] > 0
+        idx = c.to(torch.uint8).argmax(-1)
+        return torch.where(c.any(-1), idx, torch.full_like(idx, -1))

@@ -1,0 +1,246 @@
+"""The robot-hockey task (gpreps/tasks/hockey.py): the contract, bad input, the demonstration
+and the initial policy, and the reward, error and hit on hand-made outcomes."""
+
+from __future__ import annotations
+
+import inspect
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+pytest.importorskip("pybullet")
+pytest.importorskip("pytorch_kinematics")
+
+from gpreps.errors import ConfigError, NonFiniteError, ShapeError  # noqa: E402
+from gpreps.tasks.hockey import HockeyTask, hermite_upsample, quintic_profile  # noqa: E402
+from gpreps.testing import check_task  # noqa: E402
+
+pytestmark = pytest.mark.pybullet
+torch.set_num_threads(1)
+YAML = Path(__file__).resolve().parents[2] / "conf" / "task" / "hockey.yaml"
+
+
+@pytest.fixture(scope="module")
+def task():
+    t = HockeyTask()
+    yield t
+    t.scene.close()
+
+
+def C(*rows):
+    return torch.tensor(rows, dtype=torch.float64)
+
+
+# -- the contract and bad input ---------------------------------------------------------------
+def test_task_contract(task):
+    check_task(task, batch=2)
+
+
+def test_yaml_holds_every_constant_with_the_code_defaults():
+    yaml = pytest.importorskip("yaml")
+    cfg = yaml.safe_load(YAML.read_text())
+    assert cfg.pop("_target_") == "gpreps.tasks.hockey.HockeyTask"
+    params = dict(inspect.signature(HockeyTask.__init__).parameters)
+    params.pop("self")
+    assert set(cfg) == set(params)
+    for name, value in cfg.items():
+        default = params[name].default
+        default = list(default) if isinstance(default, tuple) else default
+        assert default == value, name
+
+
+def test_context_outside_the_box_is_refused_before_anything_runs(task):
+    omega = task.initial_omega()[None]
+    with pytest.raises(ConfigError, match=r"target_x=2\.6.*\[1\.5, 2\.5\]"):
+        task.simulate(C([2.6, 1.0, 0.5]), omega)
+    with pytest.raises(ConfigError, match=r"distance=-0\.1"):
+        task.execute(C([2.0, 1.0, -0.1])[0], omega[0])
+    with pytest.raises(ConfigError, match="target_y=nan"):
+        task.simulate(C([2.0, float("nan"), 0.5]), omega)
+    with pytest.raises(ShapeError, match="expected"):
+        task.simulate(C([2.0, 1.0]), omega)
+    with pytest.raises(NonFiniteError, match=r"omegas\[0\]"):
+        task.simulate(C([2.0, 1.0, 0.5]), torch.full_like(omega, float("nan")))
+
+
+def test_pybullet_and_pytorch_kinematics_load_only_with_the_task():
+    code = (
+        "import sys, gpreps, gpreps.tasks.hockey, gpreps.sim.hockey_scene, gpreps.bench.hockey; "
+        "print(sorted({'pybullet', 'pytorch_kinematics'} & set(sys.modules)))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def test_missing_urdf_is_a_one_line_config_error_naming_the_file(tmp_path):
+    missing = tmp_path / "model.urdf"
+    with pytest.raises(ConfigError) as e:
+        HockeyTask(robot_urdf=str(missing))
+    assert str(missing) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_omega_beyond_the_limits_is_clipped_and_flagged_not_a_crash(task):
+    base = task.initial_omega()
+    far = base.clone()
+    far[:7] += 4.0  # final positions beyond every joint limit
+    fast = base.clone()
+    fast[7:14] *= 20.0  # final velocities far beyond the velocity limits
+    slow, negative = base.clone(), base.clone()
+    slow[14], negative[14] = 5.0, -1.0  # tau outside tau_range, even negative
+    omegas = torch.stack([base, far, fast, slow, negative])
+    ctx = C([2.0, 1.0, 0.5]).expand(5, 3)
+    out = task.simulate(ctx, omegas)
+    assert out["clipped"].tolist() == [0.0, 1.0, 1.0, 1.0, 1.0]
+    assert task.flags(out, ctx)["clipped"].tolist() == [0.0, 1.0, 1.0, 1.0, 1.0]
+    assert all(bool(torch.isfinite(v).all()) for v in out.values())
+    assert torch.isfinite(task.reward(out, ctx)).all()
+
+
+# -- the demonstration and the initial policy ---------------------------------------------------
+def test_demonstration_follows_the_racket_path_and_the_dmp_reproduces_it(task):
+    pos, vel, rot = task.racket_path()
+    demo = task.demo_q
+    fk = task.forward_kinematics(demo)
+    assert (fk[:, :3, 3] - pos).norm(dim=-1).max() < 1e-3
+    assert (fk[:, :3, :3] - rot).abs().max() < 1e-3
+    # the path: at rest at the start, at demo_speed along the aim at the end
+    u = task.aim_direction()
+    torch.testing.assert_close(vel[0], torch.zeros(3, dtype=torch.float64))
+    torch.testing.assert_close(vel[-1, :2], task.demo["speed"] * u)
+    # the initial omega's DMP reproduces the demonstration
+    y, yd, _ = task.desired(task.initial_omega())
+    assert (y[: demo.shape[0]] - demo).abs().max() < 0.01  # rad
+    racket = task.forward_kinematics(y[: demo.shape[0]])[:, :3, 3]
+    assert (racket - pos).norm(dim=-1).max() < 5e-3  # m
+    assert task.initial_omega()[14] == pytest.approx(task.demo["duration"])
+
+
+def test_initial_policy_mean_hits_the_target_near_the_centre(task):
+    ctx = C([2.0, 1.0, 0.5], [2.05, 1.0, 0.2], [2.0, 1.05, 0.8], [1.95, 0.95, 0.0])
+    omegas = task.initial_policy().mean(ctx)
+    out = task.simulate(ctx, omegas)
+    assert task.flags(out, ctx)["hit"].tolist() == [1.0, 1.0, 1.0, 1.0]
+    assert (task.travel(out) > 0.3).all()
+    assert out["tilt"].max() < 0.01
+
+
+def test_initial_exploration_spreads_the_shots(task):
+    """50 sampled omegas at the grid centre: the shots fan out over ~20 degrees, many hit, and
+    the hits move the target over a good part of [0, 1] m; the blade stays between the floor and
+    the puck's top and no trajectory leaves the joint limits."""
+    g = torch.Generator().manual_seed(0)
+    ctx = C([2.0, 1.0, 0.5]).expand(50, 3)
+    omegas = task.initial_policy().sample(ctx, g)
+    out = task.simulate(ctx, omegas)
+    flags = task.flags(out, ctx)
+    assert flags["clipped"].sum() == 0 and flags["floor"].sum() == 0
+    assert float(out["blade_low"].min()) > 0.0  # the blade never goes through the floor
+    hit = flags["hit"] > 0
+    assert 0.15 <= float(hit.float().mean()) <= 0.8
+    d = task.travel(out)[hit]
+    assert float(d.min()) < 0.2 and float(d.max()) > 0.8
+    state, idx = task.state_after_travel(out["shooter"], 0.2)
+    moved = idx >= 0
+    assert float(moved.float().mean()) > 0.9
+    angle = torch.rad2deg(torch.atan2(state[moved, 3], state[moved, 2]))
+    assert float(angle.quantile(0.9) - angle.quantile(0.1)) > 10.0
+    bottom = out["racket"][..., 2] - task.scene.racket_size[2] / 2  # the blade's lower edge
+    at_hit = bottom.gather(-1, task.first_contact(out, 0).clamp_min(0)[:, None])[:, 0]
+    assert float(at_hit.max()) < 0.03  # below the puck's top
+    assert out["tilt"].max() < 0.05
+
+
+# -- scoring on hand-made outcomes ----------------------------------------------------------
+def outcome(task, shooter, target):
+    T = task.steps
+    zeros = torch.zeros(())
+    return {
+        "shooter": shooter,
+        "target": target,
+        "contact": torch.zeros(T, 2, dtype=torch.float64),
+        "clipped": zeros.double(),
+    }
+
+
+def passing_shot(task, offset: float, moved=(0.3, 0.4)):
+    """The shooter slides along x at 1 m/s from (0, 0) (exact samples every control_dt); the
+    target waits at (0.505, offset) and jumps by ``moved`` at the last sample."""
+    T, dt = task.steps, task.control_dt
+    t = torch.arange(T + 1, dtype=torch.float64) * dt
+    shooter = torch.stack([t, 0 * t, torch.ones_like(t), 0 * t], -1)
+    target = torch.tensor([0.505, offset, 0.0, 0.0], dtype=torch.float64).repeat(T + 1, 1)
+    target[-1, :2] += torch.tensor(moved, dtype=torch.float64)
+    return outcome(task, shooter, target)
+
+
+def test_reward_error_and_hit_by_hand(task):
+    # a miss: the closest approach (0.2 m) is half-way between two samples
+    out = passing_shot(task, offset=0.2)
+    ctx = C([2.0, 1.0, 0.8])[0]
+    assert float(task.min_distance(out)) == pytest.approx(0.2, abs=1e-12)
+    assert float(task.travel(out)) == pytest.approx(0.5, abs=1e-12)
+    assert float(task.error(out, ctx)) == pytest.approx(0.3, abs=1e-12)
+    assert float(task.reward(out, ctx)) == pytest.approx(-(0.2**2) - 0.3**2, abs=1e-12)
+    assert float(task.flags(out, ctx)["hit"]) == 0.0
+    assert float(task.flags(out, ctx)["floor"]) == 0.0  # no blade_low: a prediction
+    out["blade_low"] = torch.tensor(-0.001, dtype=torch.float64)
+    assert float(task.flags(out, ctx)["floor"]) == 1.0
+    # a hit: the centres pass within 2 r (here straight through): the distance counts as 2 r
+    out = passing_shot(task, offset=0.03, moved=(0.0, 0.25))
+    ctx = C([2.0, 1.0, 0.25])[0]
+    assert float(task.min_distance(out)) == pytest.approx(0.08, abs=1e-12)
+    assert float(task.flags(out, ctx)["hit"]) == 1.0
+    assert float(task.reward(out, ctx)) == pytest.approx(-(0.08**2), abs=1e-12)
+    # a graze just outside 2 r + hit_tolerance is no hit
+    out = passing_shot(task, offset=0.0815)
+    assert float(task.flags(out, ctx)["hit"]) == 0.0
+    out = passing_shot(task, offset=0.0805)
+    assert float(task.flags(out, ctx)["hit"]) == 1.0
+
+
+def test_scores_are_batched_over_any_leading_shape(task):
+    outs = [passing_shot(task, o) for o in (0.2, 0.03, 0.1, 0.5)]
+    batch = {k: torch.stack([o[k] for o in outs]) for k in outs[0]}
+    ctx = C([2.0, 1.0, 0.8], [2.0, 1.0, 0.2], [1.6, 0.7, 0.0], [2.4, 1.4, 1.0])
+    r = task.reward(batch, ctx)
+    assert r.shape == (4,)
+    for k, o in enumerate(outs):
+        assert float(r[k]) == pytest.approx(float(task.reward(o, ctx[k])), abs=1e-12)
+    r2 = task.reward(
+        {k: v.reshape(2, 2, *v.shape[1:]) for k, v in batch.items()}, ctx.reshape(2, 2, 3)
+    )
+    torch.testing.assert_close(r2.reshape(4), r)
+
+
+def test_first_contact_and_state_after_travel():
+    T = 6
+    contact = torch.zeros(2, T, 2, dtype=torch.float64)
+    contact[0, 2, 0] = contact[0, 3, 0] = contact[0, 4, 1] = 1.0
+    out = {"contact": contact}
+    assert HockeyTask.first_contact(out, 0).tolist() == [2, -1]
+    assert HockeyTask.first_contact(out, 1).tolist() == [4, -1]
+    x = torch.tensor([0.0, 0.0, 0.1, 0.25, 0.4, 0.5, 0.5], dtype=torch.float64)
+    puck = torch.stack([x, 0 * x, x, x], -1)  # (T+1, 4)
+    state, idx = HockeyTask.state_after_travel(torch.stack([puck, 0 * puck]), 0.2)
+    assert idx.tolist() == [3, -1]
+    torch.testing.assert_close(state[0], puck[3])
+
+
+def test_helpers():
+    t = torch.linspace(0, 0.5, 51, dtype=torch.float64)
+    s, sd = quintic_profile(t, 0.5, -0.3, 0.1, 1.5)
+    assert float(s[0]) == pytest.approx(-0.3) and float(s[-1]) == pytest.approx(0.1)
+    assert float(sd[0]) == pytest.approx(0.0) and float(sd[-1]) == pytest.approx(1.5)
+    # a cubic is reproduced exactly by the Hermite upsampling
+    dt = 0.01
+    tc = torch.arange(11, dtype=torch.float64) * dt
+    y = (tc**3 - tc)[:, None]
+    yd = (3 * tc**2 - 1)[:, None]
+    fine = hermite_upsample(y, yd, dt, 4)
+    tf = torch.arange(41, dtype=torch.float64) * dt / 4
+    torch.testing.assert_close(fine[:, 0], tf**3 - tf)
+    assert math.isclose(float(fine[-1, 0]), float(y[-1, 0]))
