@@ -70,3 +70,15 @@ initial_tau_std: 0.05             # a fraction of demo_duration
 distance_weight: 1.0              # on min_t ||p_shooter - p_target||^2
 travel_weight: 1.0                # on (d* - d)^2
 hit_tolerance: 0.001              # m beyond 2 puck_radius that still counts as a hit
+
+# -- the forward models (GPREPS: conf/model/hockey.yaml) -------------------------------------
+model_stride: 5                   # control steps per step of the slide model (50 ms)
+strike_distance: 0.2              # m: the strike node predicts the shooter's state after this travel
+strike_min_speed: 0.05            # m/s: a predicted strike slower than this is no strike
+
+# -- the tracked observation (the real-robot pipeline, gpreps/sim/tracking.py) ---------------
+# enabled: the outcome's shooter/target are what a `rate` Hz camera sees (Gaussian noise of std
+# `noise` m, seeded by the episode's generator), smoothed by a zero-phase Butterworth low-pass
+# (`order`, `cutoff` Hz) and differentiated; the models and the reward see these, the true ones
+# are kept as shooter_true/target_true and the error (eval_error) is of the true travel.
+tracking: {enabled: false, rate: 30.0, noise: 0.005, cutoff: 5.0, order: 2}

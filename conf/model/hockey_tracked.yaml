@@ -1,0 +1,4 @@
+# The forward-model graph of task=hockey_tracked: the one of hockey.
+defaults:
+  - hockey
+  - _self_
