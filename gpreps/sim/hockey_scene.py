@@ -198,6 +198,7 @@ class HockeyScene:
     ) -> None:
         self._cid: int | None = None
         self._cid2: int | None = None
+        self._cid3: int | None = None  # the rendering client (render), made on first use
         self._p = None
         self.urdf_path = resolve_urdf(robot_urdf)
         self.flange_link = str(flange_link)
@@ -439,6 +440,12 @@ class HockeyScene:
                 except Exception:  # noqa: BLE001 - already disconnected (interpreter shutdown)
                     pass
             self._cid = self._cid2 = None
+        if getattr(self, "_cid3", None) is not None and self._p is not None:
+            try:
+                self._p.disconnect(self._cid3)
+            except Exception:  # noqa: BLE001 - already disconnected (interpreter shutdown)
+                pass
+            self._cid3 = None
 
     def __del__(self) -> None:
         self.close()
@@ -446,7 +453,7 @@ class HockeyScene:
     def __getstate__(self) -> dict:
         """Pickled without the PyBullet connection (it reconnects on the next run)."""
         d = dict(self.__dict__)
-        d["_cid"], d["_cid2"], d["_p"] = None, None, None
+        d["_cid"], d["_cid2"], d["_cid3"], d["_p"] = None, None, None, None
         return d
 
     def hold(self, q: Sequence[float]) -> None:
@@ -646,6 +653,95 @@ class HockeyScene:
             blade_low=blade_low,
             sim_steps=min(steps, done * R),
         )
+
+    # -- rendering (figures) ---------------------------------------------------------------
+    def render(
+        self,
+        q: np.ndarray,
+        shooter: np.ndarray,
+        target: np.ndarray,
+        width: int = 320,
+        height: int = 240,
+        target_at: Sequence[float] = (1.3, 0.5, 0.0),
+        distance: float = 3.2,
+        yaw: float = -90.0,
+        pitch: float = -62.0,
+        fov: float = 50.0,
+    ) -> np.ndarray:
+        """RGB frames ``(K, height, width, 3)`` (uint8) of recorded states: the robot at the
+        joint positions ``q (K, 7)`` and the pucks' centres at ``shooter, target (K, 2)``,
+        seen by a camera looking down at the play area (``target_at``, ``distance``, ``yaw``,
+        ``pitch``: ``computeViewMatrixFromYawPitchRoll``), drawn by PyBullet's CPU renderer
+        (``ER_TINY_RENDERER``, headless).
+
+        It draws in a third client of its own (the robot with a visible racket, the floor and
+        two coloured pucks, loaded on the first call), which is only posed, never stepped: the
+        episodes' clients and their saved states are not touched, so rendering changes no
+        outcome."""
+        self.connect()
+        p = self._p
+        if self._cid3 is None:
+            self._cid3 = self._render_world()
+        kw = {"physicsClientId": self._cid3}
+        view = p.computeViewMatrixFromYawPitchRoll(
+            [float(v) for v in target_at], float(distance), float(yaw), float(pitch), 0.0, 2, **kw
+        )
+        proj = p.computeProjectionMatrixFOV(float(fov), width / height, 0.05, 20.0, **kw)
+        z = self.puck_height / 2
+        frames = []
+        for qk, sk, tk in zip(np.asarray(q), np.asarray(shooter), np.asarray(target)):
+            for j, v in zip(self._render_joints, qk):
+                p.resetJointState(self._render_robot, j, float(v), 0.0, **kw)
+            for body, xy in zip(self._render_pucks, (sk, tk)):
+                p.resetBasePositionAndOrientation(
+                    body, [float(xy[0]), float(xy[1]), z], [0, 0, 0, 1], **kw
+                )
+            img = p.getCameraImage(
+                width, height, view, proj, renderer=p.ER_TINY_RENDERER, shadow=0, **kw
+            )
+            rgba = np.reshape(np.asarray(img[2], dtype=np.uint8), (height, width, 4))
+            frames.append(rgba[..., :3].copy())
+        return np.stack(frames)
+
+    def _render_world(self) -> int:
+        """A DIRECT client for :meth:`render`: the robot (its racket given a visual shape), a
+        grey floor and the pucks (shooter blue, target red), nothing simulated."""
+        p = self._p
+        cid = p.connect(p.DIRECT)
+        kw = {"physicsClientId": cid}
+        tx, ty, tz = self.racket_size
+        visual = (
+            f'<visual><origin rpy="0 0 0" xyz="0 0 0"/><geometry><box size="{tx!r} {ty!r} '
+            f'{tz!r}"/></geometry><material name="racket"><color rgba="0.1 0.75 0.2 1"/>'
+            "</material></visual>\n    <collision>"
+        )
+        head, tail = self.urdf_text.rsplit('<link name="racket">', 1)
+        text = head + '<link name="racket">' + tail.replace("<collision>", visual, 1)
+        with tempfile.TemporaryDirectory(prefix="gpreps_hockey_render_") as tmp:
+            path = os.path.join(tmp, "robot_with_racket.urdf")
+            with open(path, "w", encoding="utf-8") as f:
+                f.write(text)
+            self._render_robot = p.loadURDF(path, [0, 0, 0], useFixedBase=True, **kw)
+        self._render_joints = [
+            j
+            for j in range(p.getNumJoints(self._render_robot, **kw))
+            if p.getJointInfo(self._render_robot, j, **kw)[2] == p.JOINT_REVOLUTE
+        ]
+        floor = p.createVisualShape(
+            p.GEOM_BOX, halfExtents=[5.0, 5.0, 0.005], rgbaColor=[0.85, 0.87, 0.9, 1], **kw
+        )
+        p.createMultiBody(0, -1, floor, basePosition=[1.5, 0.5, -0.005], **kw)
+        self._render_pucks = []
+        for rgba in ([0.1, 0.3, 0.9, 1], [0.85, 0.1, 0.1, 1]):
+            shape = p.createVisualShape(
+                p.GEOM_CYLINDER,
+                radius=self.puck_radius,
+                length=self.puck_height,
+                rgbaColor=rgba,
+                **kw,
+            )
+            self._render_pucks.append(p.createMultiBody(0, -1, shape, **kw))
+        return cid
 
     # -- probes for tests ----------------------------------------------------------------
     def racket_pose(self) -> tuple[np.ndarray, np.ndarray]:

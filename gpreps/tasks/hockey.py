@@ -588,6 +588,116 @@ class HockeyTask(ModelBasedTask):
             return outcome
         return {"shooter": outcome["shooter_true"], "target": outcome["target_true"]}
 
+    # -- the figure of a policy (TensorBoard and final.png) -------------------------------
+    #: the figure's contexts: two evaluation-grid contexts, the target near and far, d* 0.5 / 1 m
+    figure_contexts = ((1.5, 0.5, 0.5), (2.5, 1.5, 1.0))
+
+    def figure_frames(self, outcome: Outcome, context: torch.Tensor):
+        """Frames of one episode (``outcome`` fields ``(T+1, ...)``, unbatched): the recording
+        indices ``(4,)`` (start, the racket's first touch of the shooter, the pucks' first
+        touch, the end; the middle ones at 1/3 and 2/3 of the movement, resp. half the
+        episode, where that contact did not happen) and the RGB frames ``(4, H, W, 3)`` (the
+        true pucks), the first two seen from above the robot, the last two from above the
+        target's start."""
+        import numpy as np
+
+        true = self.true_pucks(outcome)
+        one = {k: v[None] for k, v in outcome.items()}
+        strike, touch = (int(self.first_contact(one, c)[0]) for c in (0, 1))
+        Ta, T = outcome["q"].shape[0] - 1, self.steps
+        ks = [
+            0,
+            strike + 1 if strike >= 0 else Ta // 3,
+            touch + 1 if touch >= 0 else max(T // 2, Ta),
+            T,
+        ]
+        q = outcome["q"].numpy()
+        Q = np.stack([q[min(k, Ta)] for k in ks])
+        sh, tg = (true[p][ks, :2].numpy() for p in ("shooter", "target"))
+        b = [float(context[0]), float(context[1])]
+        u = self.aim_direction(b).tolist()
+        robot_view = {"target_at": (0.35, -0.15, 0.05), "distance": 1.6, "pitch": -65.0}
+        # the pucks' part of the play: the target's start and both pucks in the last frames
+        pts = np.concatenate([np.array([b]), sh[2:], tg[2:]])
+        lo, hi = pts.min(0), pts.max(0)
+        span = float(np.linalg.norm(hi - lo))
+        target_view = {
+            "target_at": (*((lo + hi) / 2).tolist(), 0.0),
+            "distance": min(max(1.6 + 1.4 * span, 1.8), 4.5),
+            "pitch": -65.0,
+        }
+        yaw = math.degrees(math.atan2(u[1], u[0])) - 90.0  # the shot runs up the frame
+        frames = np.concatenate(
+            [
+                self.scene.render(Q[:2], sh[:2], tg[:2], yaw=yaw, **robot_view),
+                self.scene.render(Q[2:], sh[2:], tg[2:], yaw=yaw, **target_view),
+            ]
+        )
+        return ks, frames
+
+    def figure(self, policy, contexts: Sequence[Sequence[float]] | None = None):
+        """The policy mean's shot for two contexts (``figure_contexts``; the paper's Fig. 5):
+        per context a row of four frames (PyBullet's CPU renderer, :meth:`figure_frames`) and
+        a top view of the true pucks' paths, the target's start and the circle of radius d*
+        around it. The episodes run with :meth:`simulate` (tracked: the noise of a fixed
+        generator) and are drawn in the scene's rendering client afterwards: nothing here
+        changes the task's state or any later outcome."""
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        ctx = torch.tensor(
+            contexts if contexts is not None else self.figure_contexts, dtype=torch.float64
+        )
+        with torch.no_grad():
+            omegas = policy.mean(ctx).to(torch.float64)
+        outcome = self.simulate(ctx, omegas, torch.Generator().manual_seed(0))
+        true = self.true_pucks(outcome)
+        travel, error = self.travel(true), self.error(outcome, ctx)
+        hit = self.flags(outcome, ctx)["hit"]
+        K = ctx.shape[0]
+        fig, axes = plt.subplots(
+            K, 5, figsize=(17, 2.9 * K), squeeze=False, gridspec_kw={"width_ratios": [1] * 5}
+        )
+        for k in range(K):
+            c = ctx[k]
+            ks, frames = self.figure_frames({f: v[k] for f, v in outcome.items()}, c)
+            names = ("start", "strike", "puck contact", "end")
+            for j, ax in enumerate(axes[k, :4]):
+                ax.imshow(frames[j])
+                ax.set_xticks([])
+                ax.set_yticks([])
+                ax.set_title(f"{names[j]}: t = {ks[j] * self.control_dt:.2f} s", fontsize=9)
+            axes[k, 0].set_ylabel(
+                f"b = ({float(c[0]):.2f}, {float(c[1]):.2f}) m\nd* = {float(c[2]):.2f} m",
+                fontsize=9,
+            )
+            ax = axes[k, 4]
+            for puck, colour in (("shooter", "tab:blue"), ("target", "tab:red")):
+                xy = true[puck][k, :, :2].numpy()
+                ax.plot(xy[:, 0], xy[:, 1], "-", color=colour, lw=1.5, label=puck)
+                ax.plot(*xy[-1], "o", color=colour, ms=4)
+            ax.add_patch(
+                plt.Circle(
+                    (float(c[0]), float(c[1])), float(c[2]), fill=False, ls="--", color="0.4"
+                )
+            )
+            ax.plot(float(c[0]), float(c[1]), "x", color="tab:red", ms=7, mew=2)
+            ax.plot(0.0, 0.0, "s", color="0.3", ms=6, label="robot base")
+            ax.set_aspect("equal")
+            ax.set_xlim(-0.3, 3.7)
+            ax.set_ylim(-0.7, 2.7)
+            ax.tick_params(labelsize=7)
+            ax.legend(loc="upper left", fontsize=6)
+            ax.set_title(
+                f"d = {float(travel[k]):.2f} m vs d* = {float(c[2]):.2f} m "
+                f"(error {float(error[k]):.2f}, {'hit' if hit[k] > 0 else 'miss'})",
+                fontsize=9,
+            )
+        fig.tight_layout()
+        return fig
+
     # -- helpers for the forward models ------------------------------------------------
     @staticmethod
     def state_after_travel(

@@ -371,3 +371,104 @@ def test_tracked_task_contract():
         check_task(t, batch=2, samples=16, graph=gp_graph())
     finally:
         t.scene.close()
+
+
+# -- the figure of a policy (frames by PyBullet's CPU renderer) --------------------------------
+def test_figure_shows_frames_and_the_top_view_for_two_contexts(task, tmp_path):
+    """2 rows (contexts) x (4 rendered frames + a top view), titles with the context and the
+    outcome; a PNG of it is written (to look at: /tmp/hockey_figure.png)."""
+    import matplotlib.pyplot as plt
+
+    fig = task.figure(task.initial_policy())
+    try:
+        axes = fig.axes
+        assert len(axes) == 10
+        for k, c in enumerate(task.figure_contexts):
+            row = axes[5 * k : 5 * k + 5]
+            for ax in row[:4]:
+                (img,) = ax.get_images()
+                frame = img.get_array()
+                assert frame.shape == (240, 320, 3)
+                assert frame.std() > 5  # not a blank image
+            assert f"d* = {c[2]:.2f} m" in row[0].get_ylabel()
+            assert f"b = ({c[0]:.2f}, {c[1]:.2f}) m" in row[0].get_ylabel()
+            assert "d = " in row[4].get_title() and f"vs d* = {c[2]:.2f} m" in row[4].get_title()
+            assert len(row[4].get_lines()) >= 4  # both pucks' paths and end points
+        path = tmp_path / "hockey_figure.png"
+        fig.savefig(path, dpi=110)
+        assert path.stat().st_size > 10_000
+    finally:
+        plt.close(fig)
+
+
+def test_frames_show_the_pucks_where_they_are(task):
+    """The first camera (above the robot) sees the green racket and the blue shooter puck, the
+    second (above the target's start) both pucks (the colours of the rendering client)."""
+    import numpy as np
+
+    c = C([2.0, 1.0, 0.5])  # (1, 3)
+    out = task.simulate(c, task.initial_omega()[None])
+    ks, frames = task.figure_frames({f: v[0] for f, v in out.items()}, c[0])
+    assert ks[0] == 0 and ks[-1] == task.steps and ks == sorted(ks)
+    assert frames.shape == (4, 240, 320, 3) and frames.dtype == np.uint8
+    f = frames.astype(int)
+    red = (f[..., 0] > 150) & (f[..., 1] < 60) & (f[..., 2] < 60)
+    blue = (f[..., 2] > 150) & (f[..., 0] < 60) & (f[..., 1] < 120)
+    green = (f[..., 1] > 150) & (f[..., 0] < 60) & (f[..., 2] < 100)  # the racket
+    assert all(int(m.sum()) > 5 for m in (blue[0], green[0], blue[1], green[1]))
+    assert all(int(m.sum()) > 5 for m in (red[2], blue[2], red[3], blue[3]))
+
+
+def test_figure_changes_no_outcome(task):
+    """An episode gives the same outcome before and after a figure (the rendering client is
+    apart from the simulation's clients and their saved states)."""
+    import matplotlib.pyplot as plt
+
+    g = torch.Generator().manual_seed(3)
+    ctx = task.sample_contexts(2, g)
+    omegas = task.initial_policy().sample(ctx, g)
+    before = task.simulate(ctx, omegas)
+    plt.close(task.figure(task.initial_policy()))
+    after = task.simulate(ctx, omegas)
+    torch.testing.assert_close(before, after, rtol=0, atol=0)
+    one, _ = task.execute(ctx[0], omegas[0])
+    torch.testing.assert_close(one, {k: v[0] for k, v in before.items()}, rtol=0, atol=0)
+
+
+# -- the paper's hockey experiments (conf/experiment/fig6_*, fig7_*) ---------------------------
+@pytest.mark.parametrize(
+    "experiment, task_name, algorithms, max_episodes, seeds",
+    [
+        ("fig6_hockey_model_based", "hockey", "gpreps,gp_direct", 120, "0,1,2,3,4"),
+        ("fig6_hockey_model_free", "hockey", "reps", 10000, "0,1,2"),
+        ("fig6_hockey_crkr", "hockey", "crkr", 2000, "0,1,2"),
+        ("fig7_hockey_tracked", "hockey_tracked", "gpreps", 120, "0,1,2,3,4"),
+    ],
+)
+def test_hockey_experiments_compose(experiment, task_name, algorithms, max_episodes, seeds):
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(YAML.parents[1]), version_base="1.3"):
+        cfg = compose("config", overrides=[f"experiment={experiment}"], return_hydra_config=True)
+        first = algorithms.split(",")[0]
+        run = compose("config", overrides=[f"experiment={experiment}", f"algorithm={first}"])
+    choices = cfg.hydra.runtime.choices
+    assert choices.task == task_name
+    assert cfg.trainer.max_episodes == max_episodes
+    params = cfg.hydra.sweeper.params
+    assert params.seed == seeds
+    assert cfg.hydra.sweep.dir == f"multirun/{experiment}"
+    assert cfg.hydra.launcher._target_.endswith("JoblibLauncher")
+    if "," in algorithms:
+        assert params.algorithm == algorithms
+    else:
+        assert choices.algorithm == algorithms and "algorithm" not in params
+    # a run of the sweep: the task's YAML, the algorithm's learner, the budget
+    expected = {"hockey": [2.5, 1.5, 1.0], "hockey_tracked": [2.5, 1.5, 0.6]}[task_name]
+    assert list(run.task.context_high) == expected
+    assert run.trainer.max_episodes == max_episodes
+    if first.startswith("gp"):
+        assert run.algorithm.episodes_per_update == 1
+        assert set(run.model.nodes) == {"strike", "slide", "collision"}
+    if experiment == "fig7_hockey_tracked":
+        assert run.task.tracking.enabled and run.algorithm.source.graph == run.model
