@@ -4,8 +4,9 @@ beside the oracle's throws for the same targets (the best achievable).
     python experiments/fig2_throwing.py RUN_DIR [RUN_DIR ...] [--out PNG]
 
 RUN_DIR is a ``gpreps-train task=throwing`` run (its ``.hydra/config.yaml`` and ``policy.pt``);
-the figure is of the first; for every run it prints, over the 5 x 5 evaluation grid, where the
-policy mean's throws land and how far the centre of pressure leaves the foot;
+the figure is of the first (written into it unless ``--out`` says where); for every run it
+prints, over the 5 x 5 evaluation grid, where the policy mean's throws land and how far the
+task's balance point and the centre of pressure leave the foot;
 the oracle row is optimised on the nearest evaluation-grid targets
 (``experiments/results/throwing_oracle_omegas.pt``, from ``throwing_oracle.py --save-omegas``).
 """
@@ -31,21 +32,24 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("run_dir", type=Path, nargs="+")
     p.add_argument("--targets", type=float, nargs=4, default=[6.0, 1.1, 14.5, 1.2])
     p.add_argument("--oracle", type=Path, default=RESULTS / "throwing_oracle_omegas.pt")
-    p.add_argument("--out", type=Path, default=RESULTS / "fig2_throwing.png")
+    p.add_argument("--out", type=Path, help="PNG (default: fig2_throwing.png in the first RUN_DIR)")
     a = p.parse_args(argv)
     for run in a.run_dir:
         task = instantiate(OmegaConf.load(run / ".hydra" / "config.yaml").task)
         grid = task.eval_contexts()
         with torch.no_grad():
             out = task.simulate(grid, load_policy(run / "policy.pt").mean(grid).to(torch.float64))
-        cop = task.centre_of_pressure(out)
-        beyond = (torch.relu(cop - task.toe) + torch.relu(-task.heel - cop)).amax(-1)
+        cop = task.cop_excess(out).amax(-1)
+        balance = task.balance_excess(out).amax(-1)
         x = landing_x(out["ball"])
         print(
-            f"{run.name}: lands at {float(x.min()):.2f} .. {float(x.max()):.2f} m, CoP up to "
-            f"{float(beyond.min()):.3f} .. {float(beyond.max()):.3f} m beyond the foot"
+            f"{run.name}: lands at {float(x.min()):.2f} .. {float(x.max()):.2f} m; beyond the "
+            f"foot: {task.balance} up to {float(balance.min()):.3f} .. {float(balance.max()):.3f}"
+            f" m, CoP up to {float(cop.min()):.3f} .. {float(cop.max()):.3f} m"
         )
     run = a.run_dir[0]
+    if a.out is None:
+        a.out = run / "fig2_throwing.png"
     task = instantiate(OmegaConf.load(run / ".hydra" / "config.yaml").task)
     policy = load_policy(run / "policy.pt")
     targets = torch.tensor(a.targets, dtype=torch.float64).reshape(2, 2)
