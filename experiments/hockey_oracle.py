@@ -11,7 +11,9 @@ travel d and the evaluations used; then the mean error and the hit rate, i.e. th
 perfect learner could reach.
 
     .venv/bin/python experiments/hockey_oracle.py --generations 40 \\
-        --out outputs/hockey_oracle/hockey_oracle.csv
+        --out outputs/hockey_oracle/hockey_oracle.csv [--save-omegas oracle.pt]
+
+``--save-omegas`` keeps the contexts and best omegas for ``experiments/policy_class.py``.
 
 ``--set key=value`` overrides a constant of the task YAML (for calibration).
 """
@@ -40,6 +42,7 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], help="task constant key=value")
     ap.add_argument("--out", default="outputs/hockey_oracle/hockey_oracle.csv")  # not committed
+    ap.add_argument("--save-omegas", default="", help="write the contexts and best omegas (.pt)")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     task = build_task(a.set)
@@ -109,6 +112,10 @@ def main(argv=None) -> None:
         writer.writeheader()
         writer.writerows(rows)
     print(f"wrote {out}")
+    if a.save_omegas:
+        omegas = torch.as_tensor(mean + std * np.stack([b["z"] for b in best]))
+        torch.save({"contexts": contexts, "omegas": omegas}, a.save_omegas)
+        print(f"wrote {a.save_omegas}")
 
 
 if __name__ == "__main__":

@@ -87,12 +87,17 @@ class Logger(Protocol):
 
 @dataclass
 class SampleSet:
-    """Samples for one update: ``contexts (N, C)``, ``omegas (N, W)``, ``returns (N,)``."""
+    """Samples for one update: ``contexts (N, C)``, ``omegas (N, W)``, ``returns (N,)``.
+
+    ``model``: a fitted model for a learner that optimises through it (PILCO's dynamics GP);
+    when set, the Trainer passes it to ``learner.update(..., model=...)``.
+    """
 
     contexts: torch.Tensor
     omegas: torch.Tensor
     returns: torch.Tensor
     info: dict[str, float] = field(default_factory=dict)
+    model: Any = None
 
     def __len__(self) -> int:
         return int(self.returns.shape[0])

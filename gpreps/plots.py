@@ -55,3 +55,29 @@ def throwing_motion_figure(task, outcome: dict, contexts: torch.Tensor, every: i
         ax.legend(loc="upper right", fontsize=7)
     fig.tight_layout()
     return fig
+
+
+def pendulum_figure(task, outcome: dict):
+    """The pendulum's link angles from the vertical and its joint torques over time, one line
+    per start state (a PendulumTask's ``simulate`` outcome, fields ``(K, ...)``)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = torch.arange(task.steps + 1, dtype=torch.float64) * task.control_dt
+    theta = torch.cumsum(outcome["q"], -1)  # absolute link angles (K, T+1, n)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6))
+    for k in range(theta.shape[0]):
+        for i in range(task.n):
+            axes[0].plot(t, theta[k, :, i], color=f"C{i}", lw=1, alpha=0.8)
+            axes[1].step(t[:-1], outcome["u"][k, :, i], color=f"C{i}", lw=1, alpha=0.8)
+    for i in range(task.n):
+        axes[0].plot([], [], color=f"C{i}", label=f"link {i + 1}")
+    axes[0].axhline(task.fall_angle, color="k", ls=":", lw=0.8)
+    axes[0].axhline(-task.fall_angle, color="k", ls=":", lw=0.8)
+    axes[0].set(xlabel="t (s)", ylabel="angle from vertical (rad)", title="policy mean")
+    axes[1].set(xlabel="t (s)", ylabel="joint torque (N m)")
+    axes[0].legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    return fig

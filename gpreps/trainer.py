@@ -387,9 +387,9 @@ class Trainer:
         dropped = int((~keep).sum())
         if dropped:
             log.warning("dropping %d samples with non-finite predicted returns", dropped)
-        stats = self.learner.update(
-            self.policy, samples.contexts[keep], samples.omegas[keep], samples.returns[keep]
-        )
+        extra = {} if samples.model is None else {"model": samples.model}  # PILCO
+        c, w, r = samples.contexts[keep], samples.omegas[keep], samples.returns[keep]
+        stats = self.learner.update(self.policy, c, w, r, **extra)
         stats = {**samples.info, **stats, "dropped_samples": float(dropped)}
         stats["update_s"] = time.perf_counter() - t0
         self.iteration += 1

@@ -27,13 +27,14 @@ def compose_cfg(overrides: list[str], **kwargs):
 def test_every_task_instantiates(task):
     cfg = compose_cfg([f"task={task}"])
     t = instantiate(cfg.task)
-    assert list(cfg.task.context_names) == t.context_names
+    assert list(cfg.task.get("context_names", [])) == t.context_names  # the pendulum has none
     assert t.initial_policy().omega_dim == t.omega_dim
 
 
 @pytest.mark.parametrize("algorithm", options("algorithm"))
 def test_every_algorithm_builds_a_trainer(algorithm, tmp_path):
-    cfg = compose_cfg([f"algorithm={algorithm}", "logger=none"])
+    task = "pendulum" if algorithm == "pilco" else "cannon"  # PILCO is single-context
+    cfg = compose_cfg([f"algorithm={algorithm}", f"task={task}", "logger=none"])
     trainer = build_trainer(cfg, tmp_path)
     assert trainer.policy.omega_dim == trainer.task.omega_dim
 

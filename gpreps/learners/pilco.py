@@ -1,0 +1,251 @@
+r"""PILCO (Deisenroth & Rasmussen, ICML 2011): analytic policy search through a GP dynamics model.
+
+The paper's Table 2 baseline, on a single-context state-feedback task (``task=pendulum``). Two
+parts, wired like every algorithm (``conf/algorithm/pilco.yaml``):
+
+``PilcoDynamics`` (the sample source)
+    fits an exact GP with SE-ARD kernels (:class:`gpreps.models.moment_matching.SEGP`) to the
+    task's ``dynamics`` node data, ``(x_t, u_t) -> x_{t+1} - x_t``, at most ``max_points`` of
+    them (the most recent: a subset-of-data GP, since the moment matching costs ``O(E^2 N^2)``
+    per step). It hands the fitted model to the learner as ``SampleSet.model``; it draws no
+    ``(s, omega, R)`` samples.
+
+``PILCO`` (the learner)
+    predicts the state distribution over the task's horizon by moment matching, from the start
+    Gaussian ``N(start_mean, start_cov)``, and minimises the expected cost
+    ``J(omega) = sum_{t=1..T} E[x_t^T Q x_t]`` over the controller's parameters with L-BFGS
+    (the gradient by autograd through the moment matching). One step of the prediction:
+
+    .. math::
+
+        v = K x + k, \quad u = u_{max} \sin(v / u_{max}) \;\text{(the task's ``sin``
+        saturation; ``none`` skips it)}, \\
+        p(x, u) \approx N(\mu, \Sigma) \text{ (exact moments of the squashing)}, \quad
+        \Delta \approx N(M, \Sigma_\Delta + \mathrm{diag}(sn2)), \\
+        x' = x + \Delta: \quad m' = m + M, \quad
+        S' = S + \Sigma_\Delta + \mathrm{diag}(sn2) + C + C^T, \quad
+        C = \mathrm{Cov}[x, \Delta] = (\Sigma V)_{1..D,:}.
+
+    The policy's mean becomes the optimised omega; its covariance ``exploration_std^2 I``
+    (PILCO's controller is deterministic).
+
+What the task provides (``PendulumTask``): ``context_dim == 0``, ``state_dim``, ``action_dim``,
+``steps``, ``start_mean``, ``start_cov``, ``Q``, ``gains(omega) -> (K, k)``, ``saturation``,
+``torque_limit`` and the node ``dynamics``. The task's fall (a frozen state after a link passes
+``fall_angle``) is not part of the prediction: the GP learns the motion before falls only.
+
+Shapes: ``D`` state, ``U`` action, ``T`` steps, ``W`` omega, ``N`` GP training points.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import torch
+
+from gpreps.data import stack_outcomes
+from gpreps.errors import ConfigError, NonFiniteError, check_positive
+from gpreps.interfaces import SampleSet, SampleSource
+from gpreps.models.moment_matching import SEGP, expected_quadratic_cost, gaussian_sin
+from gpreps.policies.upper import LinearGaussianPolicy
+
+log = logging.getLogger(__name__)
+
+#: what PILCO needs of a task besides the Task contract
+TASK_ATTRIBUTES = (
+    "state_dim",
+    "action_dim",
+    "steps",
+    "start_mean",
+    "start_cov",
+    "Q",
+    "gains",
+    "saturation",
+    "torque_limit",
+)
+
+
+def check_task(task) -> None:
+    """Raise ConfigError unless PILCO can serve ``task`` (see the module docstring)."""
+    name = type(task).__name__
+    if task.context_dim != 0:
+        raise ConfigError(
+            f"algorithm pilco is single-context: it optimises one controller for one start "
+            f"distribution, but task {name} has {task.context_dim} context dimensions "
+            f"{task.context_names}; use gpreps or reps for contextual tasks"
+        )
+    missing = [a for a in TASK_ATTRIBUTES if not hasattr(task, a)]
+    if missing or "dynamics" not in getattr(task, "model_nodes", ()):
+        raise ConfigError(
+            f"algorithm pilco needs a state-feedback task with a 'dynamics' node and "
+            f"{list(TASK_ATTRIBUTES)}; task {name} lacks {missing or ['the dynamics node']}"
+        )
+    if task.saturation not in ("sin", "none"):
+        raise ConfigError(
+            f"algorithm pilco predicts the saturation 'sin' or 'none' exactly, not "
+            f"task.saturation={task.saturation!r}"
+        )
+
+
+class PilcoModel:
+    """A fitted dynamics GP and the task it predicts: what :class:`PILCO` optimises through."""
+
+    def __init__(self, gp: SEGP, task) -> None:
+        self.gp, self.task = gp, task
+
+    def predict(self, omega: torch.Tensor, steps: int | None = None):
+        """Moment-matching prediction of the state Gaussians under the controller ``omega``
+        ``(W,)``: means ``(T+1, D)``, covariances ``(T+1, D, D)`` (start first)."""
+        task, gp = self.task, self.gp
+        D = task.state_dim
+        K, k = task.gains(omega.to(torch.float64))
+        u_max = task.torque_limit.to(torch.float64)
+        sn2 = torch.diag(gp.sn2)
+        m, S = task.start_mean.to(torch.float64), task.start_cov.to(torch.float64)
+        means, covs = [m], [S]
+        for _ in range(task.steps if steps is None else steps):
+            mv, Sv = K @ m + k, K @ S @ K.T
+            Cxv = S @ K.T  # Cov[x, v] (D, U)
+            if task.saturation == "sin":
+                mu, Su, C = gaussian_sin(mv / u_max, Sv / torch.outer(u_max, u_max), u_max)
+                # Cov[x, u] = Cov[x, v / u_max] C, C = (S_v')^-1 Cov[v', u]
+                Cxu = (Cxv / u_max) @ C
+            else:
+                mu, Su, Cxu = mv, Sv, Cxv
+            mj = torch.cat([m, mu])
+            Sj = torch.cat([torch.cat([S, Cxu], 1), torch.cat([Cxu.T, Su], 1)], 0)
+            M, Sd, V = gp.moment_match(mj, Sj)
+            C = (Sj @ V)[:D]  # Cov[x, Delta] (D, D)
+            m = m + M
+            S = S + Sd + sn2 + C + C.T
+            S = 0.5 * (S + S.T)
+            means.append(m)
+            covs.append(S)
+        return torch.stack(means), torch.stack(covs)
+
+    def expected_cost(self, omega: torch.Tensor) -> torch.Tensor:
+        """``J(omega) = sum_{t=1..T} E[x_t^T Q x_t]`` (a scalar, differentiable in omega)."""
+        means, covs = self.predict(omega)
+        return expected_quadratic_cost(means[1:], covs[1:], self.task.Q.to(means)).sum()
+
+
+class PilcoDynamics(SampleSource):
+    """Fits PILCO's dynamics GP to the ``max_points`` most recent transitions (see module)."""
+
+    def __init__(self, max_points: int = 200, iterations: int = 100) -> None:
+        check_positive("algorithm.source.max_points", max_points)
+        check_positive("algorithm.source.iterations", iterations)
+        self.max_points, self.iterations = int(max_points), int(iterations)
+
+    def check(self, task) -> None:
+        check_task(task)
+
+    def draw(self, episodes, policy, task, generator) -> SampleSet:
+        t0 = time.perf_counter()
+        outcome = stack_outcomes(episodes)
+        contexts = torch.stack([e.context for e in episodes])
+        omegas = torch.stack([e.omega for e in episodes])
+        X, Y = task.node_data("dynamics", contexts, omegas, outcome)
+        X, Y = X[-self.max_points :].to(torch.float64), Y[-self.max_points :].to(torch.float64)
+        gp = SEGP.fit(X, Y - X[:, : task.state_dim], iterations=self.iterations)
+        W = task.omega_dim
+        return SampleSet(
+            contexts=torch.zeros(0, 0, dtype=torch.float64),
+            omegas=torch.zeros(0, W, dtype=torch.float64),
+            returns=torch.zeros(0, dtype=torch.float64),
+            info={"gp_points": float(X.shape[0]), "fit_s": time.perf_counter() - t0},
+            model=PilcoModel(gp, task),
+        )
+
+
+class PILCO:
+    """The PILCO policy update (see the module docstring).
+
+    Args:
+        iterations: L-BFGS iterations per update.
+        exploration_std: the policy's std after an update (PILCO's controller is deterministic).
+        max_gain_step: an update moves omega by at most this (L2 norm, in omega units): a guard
+            against a step into a region the model has never seen.
+    """
+
+    def __init__(
+        self, iterations: int = 50, exploration_std: float = 1e-3, max_gain_step: float = 1e4
+    ) -> None:
+        check_positive("algorithm.learner.iterations", iterations)
+        check_positive("algorithm.learner.exploration_std", exploration_std)
+        check_positive("algorithm.learner.max_gain_step", max_gain_step)
+        self.iterations = int(iterations)
+        self.exploration_std = float(exploration_std)
+        self.max_gain_step = float(max_gain_step)
+
+    def init_policy(self, initial: LinearGaussianPolicy) -> LinearGaussianPolicy:
+        if initial.context_dim != 0:
+            raise ConfigError(
+                f"algorithm pilco is single-context (one controller for one start "
+                f"distribution), but the task's policy has {initial.context_dim} context "
+                "dimensions; use gpreps or reps for contextual tasks"
+            )
+        # L-BFGS works on z = (omega - start) / scale, scale the initial exploration std per
+        # entry (gains in N m/rad and N m s/rad differ by orders of magnitude)
+        self.scale = initial.Sigma.diagonal().sqrt().detach().to(torch.float64)
+        return initial  # the random policy of the first episodes
+
+    def update(self, policy, contexts, omegas, returns, model: PilcoModel | None = None):
+        if model is None:
+            raise ConfigError(
+                "learner PILCO needs the dynamics model of source "
+                "gpreps.learners.pilco.PilcoDynamics (algorithm=pilco)"
+            )
+        t0 = time.perf_counter()
+        start = policy.a.detach().to(torch.float64).clone()
+        scale = self.scale if hasattr(self, "scale") else torch.ones_like(start)
+        z = torch.zeros_like(start, requires_grad=True)
+        opt = torch.optim.LBFGS(
+            [z], max_iter=self.iterations, line_search_fn="strong_wolfe", history_size=20
+        )
+        best = {"cost": float("inf"), "theta": start.clone()}
+        evaluations = [0]
+
+        def closure():
+            opt.zero_grad()
+            evaluations[0] += 1
+            theta = start + scale * z
+            try:
+                cost = model.expected_cost(theta)
+            except NonFiniteError:  # a line-search step into a diverging prediction
+                cost = None
+            if cost is None or not bool(torch.isfinite(cost)):
+                z.grad = torch.zeros_like(z)
+                return torch.tensor(float("inf"), dtype=torch.float64)
+            if float(cost.detach()) < best["cost"]:
+                best.update(cost=float(cost.detach()), theta=theta.detach().clone())
+            cost.backward()
+            return cost.detach()
+
+        with torch.no_grad():
+            initial_cost = float(model.expected_cost(start))
+        opt.step(closure)
+        new = best["theta"]
+        step = float((new - start).norm())
+        if step > self.max_gain_step:
+            new = start + (new - start) * (self.max_gain_step / step)
+        W = policy.omega_dim
+        policy._set(
+            new.to(policy.a.dtype),
+            torch.zeros(W, 0, dtype=policy.a.dtype),
+            torch.eye(W, dtype=policy.a.dtype) * self.exploration_std**2,
+        )
+        return {
+            "predicted_cost_before": initial_cost,
+            "predicted_cost": best["cost"],
+            "omega_step": step,
+            "cost_evaluations": float(evaluations[0]),
+            "opt_s": time.perf_counter() - t0,
+        }
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state) -> None:
+        pass

@@ -1,0 +1,149 @@
+"""PILCO (gpreps.learners.pilco): the chained prediction against Monte Carlo through the same GP,
+the cost gradient against finite differences, the task checks, and a run through the CLI.
+
+The moment matching itself is tested in tests/models/test_moment_matching.py.
+"""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from gpreps.data import Episode
+from gpreps.errors import ConfigError
+from gpreps.learners.pilco import PILCO, PilcoDynamics, PilcoModel, check_task
+from gpreps.models.moment_matching import SEGP
+from gpreps.tasks.cannon import CannonTask
+from gpreps.tasks.pendulum import PendulumTask
+
+DT = torch.float64
+
+
+def short_task(**kw) -> PendulumTask:
+    kw = {"duration": 0.25, "start_std": 0.05, "initial_gain_std": [20.0, 2.0]} | kw
+    return PendulumTask(**kw)
+
+
+def episodes(task, n=3, seed=0) -> list[Episode]:
+    c = torch.zeros(n, 0, dtype=DT)
+    g = torch.Generator().manual_seed(seed)
+    w = task.initial_policy().sample(c, g)
+    out = task.simulate(c, w, g)
+    return [
+        Episode(i, c[i], w[i], 0.0, {k: v[i] for k, v in out.items()}, 0.0, {}, False, 0.25)
+        for i in range(n)
+    ]
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    """A GP fitted on the short task's transitions (as the source fits it)."""
+    task = short_task(saturation="none")
+    src = PilcoDynamics(max_points=60, iterations=30)
+    eps = episodes(task)
+    sample = src.draw(eps, task.initial_policy(), task, torch.Generator().manual_seed(0))
+    return task, sample.model
+
+
+def test_one_step_prediction_equals_monte_carlo_through_the_same_gp(fitted, monkeypatch):
+    """Without saturation the (x, u) input of the first step is exactly Gaussian, so the
+    predicted x_1 moments are exact: compare with samples x_0 ~ N, u = K x_0, x_1 = x_0 +
+    Delta, Delta ~ the GP's predictive (latent + noise) at (x_0, u)."""
+    task, model = fitted
+    g = torch.Generator().manual_seed(1)
+    omega = 5.0 * torch.randn(task.omega_dim, generator=g, dtype=DT)
+    n = 200_000
+    S0 = task.start_cov + 1e-4 * torch.eye(8, dtype=DT)  # velocities get a small spread too
+    monkeypatch.setattr(PendulumTask, "start_cov", property(lambda self: S0))
+    means, covs = model.predict(omega, steps=1)
+    x0 = torch.distributions.MultivariateNormal(torch.zeros(8, dtype=DT), S0).sample((n,))
+    K, k = task.gains(omega)
+    u = x0 @ K.T + k
+    mu, var = model.gp.predict(torch.cat([x0, u], -1), noise=True)
+    x1 = x0 + mu + var.sqrt() * torch.randn(n, 8, generator=g, dtype=DT)
+    mc_mean, mc_cov = x1.mean(0), torch.cov(x1.T)
+    se_mean = (mc_cov.diagonal() / n).sqrt()
+    assert ((mc_mean - means[1]).abs() / se_mean).max() < 5
+    sd = mc_cov.diagonal().sqrt()
+    se_cov = (sd[:, None] * sd[None, :] + mc_cov.abs()) / n**0.5  # ~ sd(x_i x_j) / sqrt(n)
+    assert ((mc_cov - covs[1]).abs() / se_cov).max() < 5
+
+
+def test_expected_cost_gradient_equals_finite_differences():
+    task = short_task(saturation="sin")
+    src = PilcoDynamics(max_points=40, iterations=20)
+    model = src.draw(episodes(task), task.initial_policy(), task, None).model
+    g = torch.Generator().manual_seed(2)
+    omega = (3.0 * torch.randn(task.omega_dim, generator=g, dtype=DT)).requires_grad_(True)
+    J = model.expected_cost(omega)
+    (grad,) = torch.autograd.grad(J, omega)
+    h = 1e-3  # the prediction's round-off (~1e-9 of J) dominates central differences below
+    for i in torch.randperm(task.omega_dim, generator=g)[:8].tolist():
+        e = torch.zeros_like(omega)
+        e[i] = h
+        with torch.no_grad():
+            fd = (model.expected_cost(omega + e) - model.expected_cost(omega - e)) / (2 * h)
+        assert abs(float(fd) - float(grad[i])) <= 1e-4 * abs(float(fd)) + 1e-6, i
+
+
+def test_update_lowers_the_predicted_cost_and_makes_the_controller_deterministic(fitted):
+    task, model = fitted
+    pilco = PILCO(iterations=10, exploration_std=1e-3)
+    policy = pilco.init_policy(task.initial_policy())
+    stats = pilco.update(policy, None, None, None, model=model)
+    assert stats["predicted_cost"] < stats["predicted_cost_before"]
+    torch.testing.assert_close(
+        float(model.expected_cost(policy.a.to(DT))), stats["predicted_cost"], rtol=1e-9, atol=0
+    )
+    torch.testing.assert_close(policy.Sigma, 1e-6 * torch.eye(task.omega_dim, dtype=DT))
+    with pytest.raises(ConfigError, match="PilcoDynamics"):
+        pilco.update(policy, None, None, None)
+
+
+def test_pilco_refuses_a_contextual_task_and_a_clipping_saturation():
+    with pytest.raises(ConfigError, match="single-context.*2 context dimensions"):
+        check_task(CannonTask())
+    with pytest.raises(ConfigError, match="saturation='clip'"):
+        check_task(PendulumTask(saturation="clip"))
+    check_task(PendulumTask())  # sin: fine
+
+
+def test_model_predicts_the_start_distribution_first(fitted):
+    task, model = fitted
+    means, covs = model.predict(torch.zeros(task.omega_dim, dtype=DT))
+    assert means.shape == (task.steps + 1, 8) and covs.shape == (task.steps + 1, 8, 8)
+    torch.testing.assert_close(covs[0], task.start_cov)
+    assert isinstance(model, PilcoModel) and isinstance(model.gp, SEGP)
+
+
+def test_train_pilco_through_the_cli(tmp_path):
+    d = tmp_path / "run"
+    out = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "gpreps.cli",
+            "task=pendulum",
+            "algorithm=pilco",
+            "task.duration=0.5",
+            "trainer.max_episodes=4",
+            "algorithm.learner.iterations=3",
+            "algorithm.source.max_points=30",
+            "algorithm.source.iterations=10",
+            "trainer.progress=false",
+            f"hydra.run.dir={d}",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert out.returncode == 0, out.stderr
+    rows = list(csv.DictReader(open(d / "metrics.csv")))
+    assert [int(r["episode"]) for r in rows] == [0, 2, 3, 4]
+    assert [float(r["experience_s"]) for r in rows] == [0.0, 1.0, 1.5, 2.0]
+    assert all(float(r["predicted_cost"]) <= float(r["predicted_cost_before"]) for r in rows[1:])
+    assert "gpreps: after 4 real episodes" in out.stdout
