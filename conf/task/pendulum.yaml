@@ -13,7 +13,8 @@ substeps: 4                       # RK4 steps per control step
 duration: 3.0                     # s: 60 steps
 torque_limit: [600.0, 400.0, 250.0, 100.0]  # N m per joint (base first)
 saturation: sin                   # u = u_max sin(v / u_max) (PILCO's squashing) | clip | none
-fall_angle: 1.0                   # rad from the vertical, any link: fallen, lies still, keeps costing
+fall_angle: 1.0                   # rad from the vertical, any link: fallen (flag `fell`), the episode stops
+fall_cost: 10.0                   # per step from the fall on (~ x^T Q x of a chain hanging down, pi^2)
 start_std: 0.1                    # rad per joint angle, velocities 0 ("randomly distributed starting angles")
 # -- the reward: -sum_t x_t^T Q x_t, x = [q (rad), qd (rad/s)] -----------------------------
 Q: [1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.1]  # diagonal (or a full 8 x 8 list); must be PSD

@@ -31,8 +31,7 @@ parts, wired like every algorithm (``conf/algorithm/pilco.yaml``):
 
 What the task provides (``PendulumTask``): ``context_dim == 0``, ``state_dim``, ``action_dim``,
 ``steps``, ``start_mean``, ``start_cov``, ``Q``, ``gains(omega) -> (K, k)``, ``saturation``,
-``torque_limit`` and the node ``dynamics``. The task's fall (a frozen state after a link passes
-``fall_angle``) is not part of the prediction: the GP learns the motion before falls only.
+``torque_limit`` and the node ``dynamics``.
 
 Shapes: ``D`` state, ``U`` action, ``T`` steps, ``W`` omega, ``N`` GP training points.
 """

@@ -12,9 +12,12 @@ An episode (``conf/task/pendulum.yaml``):
   ``x = [q, qd]`` (8), applies ``u = sat(K x (+ k))`` held for the step (RK4, ``substeps``);
   ``sat`` is ``u_max sin(v / u_max)`` (``saturation: sin``, PILCO's squashing, so every learner
   faces the controller PILCO predicts exactly), ``clip`` or ``none``;
-* the pendulum has fallen once a link's absolute angle from the vertical exceeds ``fall_angle``:
-  it then lies still (the state is frozen: a real pendulum hits its stops) and keeps costing;
-* reward ``R = -sum_{t=1..T} x_t^T Q x_t``, ``error`` the RMS joint angle over the episode (rad).
+* the pendulum has fallen (flag ``fell``) once a link's absolute angle from the vertical
+  exceeds ``fall_angle``: the episode stops there (the state is frozen, no more torque, as a
+  real pendulum caught by its safety stops);
+* reward ``R = -sum_{t=1..T} c_t`` with ``c_t = x_t^T Q x_t`` while upright and ``fall_cost``
+  for every state from the fall on (a fall then costs what a hanging, swinging chain would);
+  ``error`` the RMS joint angle over the episode (rad).
 
 omega is the gain matrix ``K (4, 8)`` row-major (32), with ``offset: true`` followed by ``k``
 (4). The context is empty (C = 0): ``eval_contexts()`` holds ``eval_starts`` empty rows, and
@@ -27,8 +30,7 @@ same node data and the state-feedback attributes below (``state_dim``, ``start_m
 ``start_cov``, ``Q``, ``gains``).
 
 Outcome fields (``B`` episodes, ``T`` steps): ``q``, ``qd`` ``(B, T+1, 4)``, ``u`` ``(B, T, 4)``,
-``alive`` ``(B, T)`` (1 where step t started upright enough, i.e. before the fall),
-``fell`` ``(B,)``.
+``alive`` ``(B, T+1)`` (1 while every link has stayed within ``fall_angle``), ``fell`` ``(B,)``.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ class PendulumTask(ModelBasedTask):
         torque_limit: Sequence[float] = (600.0, 400.0, 250.0, 100.0),
         saturation: str = "sin",
         fall_angle: float = 1.0,
+        fall_cost: float = 10.0,
         start_std: float = 0.1,
         Q: Sequence = (1.0, 1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.1),
         offset: bool = False,
@@ -94,6 +97,9 @@ class PendulumTask(ModelBasedTask):
         if not 0 < float(fall_angle) <= math.pi:
             raise ConfigError(f"fall_angle={fall_angle!r} must be in (0, pi] rad")
         self.fall_angle = float(fall_angle)
+        if not (float(fall_cost) >= 0 and math.isfinite(float(fall_cost))):
+            raise ConfigError(f"fall_cost={fall_cost!r} must be a finite number >= 0")
+        self.fall_cost = float(fall_cost)
         if not float(start_std) >= 0:
             raise ConfigError(f"start_std={start_std!r} must be >= 0 (rad)")
         self.start_std = float(start_std)
@@ -208,18 +214,19 @@ class PendulumTask(ModelBasedTask):
         return (torch.cumsum(q, -1).abs() <= self.fall_angle).all(-1)
 
     def _episode(self, x0, K, k, step) -> Outcome:
-        """Closed loop from ``x0 (B..., 8)`` with ``step(x, u, t) -> x'``; frozen after a fall."""
+        """Closed loop from ``x0 (B..., 8)`` with ``step(x, u, t) -> x'``; stopped at a fall."""
         n = self.n
-        x, xs, us, alive = x0, [x0], [], []
+        x, xs, us = x0, [x0], []
         up = self.upright(x0[..., :n])
+        alive = [up]
         for t in range(self.steps):
-            u = self.control(x, K, k)
+            u = torch.where(up[..., None], self.control(x, K, k), torch.zeros_like(x[..., :n]))
             x_next = step(x, u, t)
-            alive.append(up)
             x = torch.where(up[..., None], x_next, torch.cat([x[..., :n], 0 * x[..., n:]], -1))
             up = up & self.upright(x[..., :n])
             xs.append(x)
-            us.append(torch.where(alive[-1][..., None], u, torch.zeros_like(u)))
+            us.append(u)
+            alive.append(up)
         xs = torch.stack(xs, -2)
         alive_t = torch.stack(alive, -1).to(x0.dtype)
         return {
@@ -227,7 +234,7 @@ class PendulumTask(ModelBasedTask):
             "qd": xs[..., n:],
             "u": torch.stack(us, -2),
             "alive": alive_t,
-            "fell": 1.0 - up.to(x0.dtype),
+            "fell": 1.0 - alive_t[..., -1],
         }
 
     def simulate(self, contexts, omegas, generator=None) -> Outcome:
@@ -247,10 +254,12 @@ class PendulumTask(ModelBasedTask):
 
     # -- scoring ---------------------------------------------------------------------------
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        """``-sum_{t=1..T} x_t^T Q x_t``: ``(B...,)``."""
+        """``-sum_{t=1..T} c_t``: ``c_t = x_t^T Q x_t`` while upright, ``fall_cost`` from the
+        fall on: ``(B...,)``."""
         x = torch.cat([outcome["q"], outcome["qd"]], -1)[..., 1:, :]
-        Q = self.Q.to(x)
-        return -((x @ Q) * x).sum((-1, -2))
+        alive = outcome["alive"][..., 1:].to(x.dtype)
+        quad = ((x @ self.Q.to(x)) * x).sum(-1)
+        return -(alive * quad + (1.0 - alive) * self.fall_cost).sum(-1)
 
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
         """The RMS joint angle over the episode (rad)."""
@@ -262,12 +271,12 @@ class PendulumTask(ModelBasedTask):
 
     # -- the forward model (GPREPS) --------------------------------------------------------
     def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
-        """``dynamics``: ``(x_t, u_t) -> x_{t+1}`` over the steps before a fall."""
+        """``dynamics``: ``(x_t, u_t) -> x_{t+1}`` over the steps that start before a fall."""
         if name != "dynamics":
             raise KeyError(f"PendulumTask has no forward-model node {name!r}")
         x = torch.cat([outcome["q"], outcome["qd"]], -1)  # (N, T+1, 8)
         X = torch.cat([x[:, :-1], outcome["u"]], -1)  # (N, T, 12)
-        keep = outcome["alive"] > 0.5
+        keep = outcome["alive"][:, :-1] > 0.5
         return X[keep], x[:, 1:][keep]
 
     def rollout(self, graph, contexts, omegas, L: int, generator) -> Outcome:

@@ -82,6 +82,12 @@ def test_upright_is_an_equilibrium_and_the_fall_freezes_the_state():
         torch.testing.assert_close(out["q"][b, k:], out["q"][b, k].expand_as(out["q"][b, k:]))
         assert float(out["qd"][b, k + 1 :].abs().max()) == 0.0
         assert float(out["u"][b, k:].abs().max()) == 0.0
+        # the reward: the quadratic cost while upright, fall_cost from the fall on
+        x = torch.cat([out["q"][b], out["qd"][b]], -1)
+        quad = sum(float(x[j] @ t.Q @ x[j]) for j in range(1, k))
+        ref = -(quad + (t.steps - k + 1) * t.fall_cost)
+        r = t.reward({f: v[b] for f, v in out.items()}, torch.zeros(0, dtype=DT))
+        assert abs(float(r) - ref) <= 1e-9 * abs(ref)
 
 
 def test_reward_is_minus_the_quadratic_form_summed(task):
@@ -123,7 +129,7 @@ def test_node_data_holds_the_steps_before_a_fall_only(task):
     omegas = task.initial_policy().sample(c, torch.Generator().manual_seed(3))
     out = task.simulate(c, omegas, torch.Generator().manual_seed(3))
     X, Y = task.node_data("dynamics", c, omegas, out)
-    assert X.shape == (int(out["alive"].sum()), 12) and Y.shape == (X.shape[0], 8)
+    assert X.shape == (int(out["alive"][:, :-1].sum()), 12) and Y.shape == (X.shape[0], 8)
     assert bool(task.upright(X[:, :4]).all())
     with pytest.raises(KeyError, match="release"):
         task.node_data("release", c, omegas, out)
