@@ -1,14 +1,14 @@
 # PILCO (Deisenroth & Rasmussen 2011): moment-matching predictions through an exact SE-ARD GP and
 # the analytic gradient of the expected cost, L-BFGS (gpreps/learners/pilco.py). Single context:
-# task=pendulum. The paper's setting: 6 s of random experience first (2 episodes of 3 s).
+# task=pendulum. The paper's setting: 6 s of random experience first.
 learner:
   _target_: gpreps.learners.pilco.PILCO
   iterations: 50           # L-BFGS iterations per update
   exploration_std: 0.001   # the controller is deterministic after the first update
 source:
   _target_: gpreps.learners.pilco.PilcoDynamics
-  max_points: 200          # most recent transitions in the GP (subset of data: O(E^2 N^2) per step)
+  max_points: 100          # most recent transitions in the GP (subset of data: O(E^2 N^2) per step)
   iterations: 100          # L-BFGS iterations of the evidence
-initial_episodes: 2
+initial_episodes: 22       # ~6 s of random experience: a random controller falls within 0.27 s (mean of 40)
 episodes_per_update: 1
 max_episodes: 10

@@ -452,7 +452,7 @@ class SEGP:
         m = _as64("m", m, self.X.device)
         S = _as64("S", S, self.X.device)
         m, S = _check_gaussian(m, S, self.D)
-        D, E = self.D, self.E
+        D, E, N = self.D, self.E, self.N
         batch = m.shape[:-1]
         m = m.reshape(-1, D)  # (B, D)
         S = S.reshape(-1, D, D)  # (B, D, D)
@@ -476,30 +476,44 @@ class SEGP:
         V = iell * torch.cholesky_solve(t.unsqueeze(-1), La).squeeze(-1)  # (B, E, D)
         V = V.transpose(-1, -2)  # (B, D, E)
 
-        # ---- output covariance: pairs (a, b); p = (ell_a^-2 + ell_b^-2)^1/2
+        # ---- output covariance over the P = E (E + 1) / 2 pairs a <= b (Q_ba = Q_ab^T);
+        # p = (ell_a^-2 + ell_b^-2)^1/2
+        ia, ib = torch.triu_indices(E, E, device=m.device)  # (P,)
         ia2 = iell**2  # (E, D)
-        p = (ia2[:, None, :] + ia2[None, :, :]).sqrt()  # (E, E, D)
-        Aab = p[None, :, :, :, None] * S[:, None, None] * p[None, :, :, None, :]  # (B,E,E,D,D)
+        p = (ia2[ia] + ia2[ib]).sqrt()  # (P, D)
+        Aab = p[None, :, :, None] * S[:, None] * p[None, :, None, :]  # (B, P, D, D)
         Lr = torch.linalg.cholesky(Aab + eyeD)
         Tab = torch.cholesky_solve(Aab, Lr)  # (A + I)^-1 A, symmetric
         Tab = 0.5 * (Tab + Tab.transpose(-1, -2))
-        ca = ia2[:, None, :] / p  # (E, E, D): w = ca * nu_i + cb * nu_j
-        cb = ia2[None, :, :] / p
-        ua = nu[:, None, None] * ca[None, :, :, None, :]  # (B, E, E, N, D)
-        ub = nu[:, None, None] * cb[None, :, :, None, :]
-        Tua = ua @ Tab  # (B, E, E, N, D)
-        Tub = ub @ Tab
-        qa = (Tua * ua).sum(-1)  # (B, E, E, N)
-        qb = (Tub * ub).sum(-1)
-        cross = Tua @ ub.transpose(-1, -2)  # (B, E, E, N, N)
+        ua = nu[:, None] * (ia2[ia] / p)[None, :, None, :]  # (B, P, N, D): w = ua_i + ub_j
+        ub = nu[:, None] * (ia2[ib] / p)[None, :, None, :]
+        Tua = ua @ Tab  # (B, P, N, D)
+        qa = (Tua * ua).sum(-1)  # (B, P, N)
+        qb = ((ub @ Tab) * ub).sum(-1)
         ka = -0.5 * (nus * nus).sum(-1)  # (B, E, N)  log k_a(X_i, m) - log sf2_a
-        la = self.log_sf2[None, :, None, None] + ka[:, :, None, :] + 0.5 * qa  # (B,E,E,N)
-        lb = self.log_sf2[None, None, :, None] + ka[:, None, :, :] + 0.5 * qb
-        logQ = la[..., :, None] + lb[..., None, :] + cross - 0.5 * _chol_logdet(Lr)[..., None, None]
-        Q = logQ.exp()  # (B, E, E, N, N)
-        EFF = torch.einsum("an,xabnm,bm->xab", beta, Q, beta)  # E[g_a g_b]
-        Qaa = torch.diagonal(Q, dim1=1, dim2=2)  # (B, N, N, E)
-        evar = sf2 - torch.einsum("xnma,anm->xa", Qaa, self.iK)  # E[var_a(x)]  (B, E)
+        la = self.log_sf2[ia][None, :, None] + ka[:, ia] + 0.5 * qa  # (B, P, N)
+        lb = (
+            self.log_sf2[ib][None, :, None]
+            + ka[:, ib]
+            + 0.5 * qb
+            - 0.5 * _chol_logdet(Lr)[..., None]
+        )
+        # log Q_ab = la_i + lb_j + ua_i^T T ub_j, built in place on the (B, P, N, N) product
+        logQ = torch.baddbmm(
+            la.reshape(-1, N, 1) + lb.reshape(-1, 1, N),
+            Tua.reshape(-1, N, D),
+            ub.reshape(-1, N, D).transpose(-1, -2),
+        )
+        Q = logQ.exp_().reshape(-1, len(ia), N, N)  # (B, P, N, N)
+        # E[g_a g_b] = beta_a^T Q_ab beta_b
+        eff = ((Q @ beta[ib][None, :, :, None])[..., 0] * beta[ia][None]).sum(-1)  # (B, P)
+        pair = torch.empty(E, E, dtype=torch.long, device=m.device)  # (a, b) -> its pair
+        pair[ia, ib] = torch.arange(len(ia), device=m.device)
+        pair[ib, ia] = pair[ia, ib]
+        EFF = eff[:, pair]  # (B, E, E)
+        # E[var_a(x)] = sf2_a - tr((K_a + sn2_a I)^-1 Q_aa)
+        diag = (ia == ib).nonzero()[:, 0]  # the pairs (a, a), in the order a = 0..E-1
+        evar = sf2 - (Q[:, diag] * self.iK[None]).sum((-1, -2))  # (B, E)
         Sig = EFF - M0.unsqueeze(-1) * M0.unsqueeze(-2) + torch.diag_embed(evar)
         Sig = 0.5 * (Sig + Sig.transpose(-1, -2))
         M = M0 + self.mean

@@ -252,6 +252,13 @@ class PendulumTask(ModelBasedTask):
 
         return self._episode(x0, K, k, step)
 
+    def execute(self, context, omega, generator=None) -> tuple[Outcome, float]:
+        """One real episode; its duration is the time until the fall (a real run stops there),
+        or the whole ``duration``: the seconds of experience Table 2 counts."""
+        out = self.simulate(context[None], omega[None], generator)
+        out = {k: v[0] for k, v in out.items()}
+        return out, float(out["alive"][:-1].sum()) * self.control_dt
+
     # -- scoring ---------------------------------------------------------------------------
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
         """``-sum_{t=1..T} c_t``: ``c_t = x_t^T Q x_t`` while upright, ``fall_cost`` from the

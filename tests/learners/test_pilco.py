@@ -131,6 +131,7 @@ def test_train_pilco_through_the_cli(tmp_path):
             "algorithm=pilco",
             "task.duration=0.5",
             "trainer.max_episodes=4",
+            "algorithm.initial_episodes=2",
             "algorithm.learner.iterations=3",
             "algorithm.source.max_points=30",
             "algorithm.source.iterations=10",
@@ -144,6 +145,9 @@ def test_train_pilco_through_the_cli(tmp_path):
     assert out.returncode == 0, out.stderr
     rows = list(csv.DictReader(open(d / "metrics.csv")))
     assert [int(r["episode"]) for r in rows] == [0, 2, 3, 4]
-    assert [float(r["experience_s"]) for r in rows] == [0.0, 1.0, 1.5, 2.0]
+    # experience: the seconds until each episode's fall (at most the 0.5 s of an episode)
+    seconds = [float(r["experience_s"]) for r in rows]
+    assert seconds[0] == 0 and all(0 < b - a <= 0.5 for a, b in zip(seconds[1:], seconds[2:]))
+    assert seconds[1] <= 1.0
     assert all(float(r["predicted_cost"]) <= float(r["predicted_cost_before"]) for r in rows[1:])
     assert "gpreps: after 4 real episodes" in out.stdout

@@ -224,3 +224,14 @@ def test_an_unstable_unsaturated_controller_is_stored_flagged_and_excluded(tmp_p
     eps = trainer.collect(range(2))
     assert [e.failed for e in eps] == [True, True]
     assert len(trainer.store) == 2 and trainer.store.usable() == []
+
+
+def test_an_episode_lasts_until_the_fall(task):
+    """``execute``'s seconds: the steps that started upright times control_dt."""
+    g = torch.Generator().manual_seed(4)
+    out, seconds = task.execute(torch.zeros(0, dtype=DT), torch.zeros(32, dtype=DT), g)
+    k = int(out["alive"].sum())  # states 0..k-1 upright: steps 0..k-1 ran
+    assert out["fell"] == 1 and 0 < k < task.steps
+    assert seconds == pytest.approx(k * task.control_dt)
+    _, seconds = task.execute(torch.zeros(0, dtype=DT), lqr_omega(task), g)
+    assert seconds == pytest.approx(task.episode_duration)
