@@ -4,16 +4,27 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 STAMP  := $(VENV)/.installed
+# TORCH_INDEX: a wheel index for the torch step alone, e.g. the CPU-only one docker/Dockerfile uses:
+#   make install TORCH_INDEX=https://download.pytorch.org/whl/cpu
+# Empty (the default): torch comes from pip's usual indexes, as before. Set: it is that step's
+# --index-url (not --extra-index-url, which would keep PyPI's CUDA build a candidate); torch's own
+# dependencies come from that index too (it carries them), gpreps' from the usual ones in the next
+# step. constraints.txt's torch==2.13.0 admits 2.13.0+cpu (PEP 440 ignores a candidate's local
+# label against a public version). A finished .venv is not redone for a new TORCH_INDEX alone:
+# `make clean install TORCH_INDEX=...`.
+TORCH_INDEX ?=
+TORCH_INDEX_OPT = $(if $(strip $(TORCH_INDEX)), --index-url $(strip $(TORCH_INDEX)))
 
 .PHONY: install run test test-slow lint format clean
 
 install: $(STAMP)
 
-# torch is pinned (constraints.txt) to the CPU build so no multi-GB CUDA wheel is pulled.
+# torch is pinned (constraints.txt) to the CPU build on the dev/CI machines' disk; on another
+# machine the same version from PyPI may be a CUDA build: TORCH_INDEX (above) picks the CPU one.
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install --quiet --upgrade pip
-	$(PIP) install --quiet -c constraints.txt torch==2.13.0
+	$(PIP) install --quiet$(TORCH_INDEX_OPT) -c constraints.txt torch==2.13.0
 	$(PIP) install --quiet -c constraints.txt -e ".[test]"
 	touch $(STAMP)
 

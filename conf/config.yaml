@@ -14,11 +14,19 @@ seed: 0
 trainer:
   max_episodes: ${algorithm.max_episodes}   # budget of real episodes (default: the algorithm's)
   eval_every: 1          # evaluate the policy mean every this many updates
-  progress: true         # progress bar over real episodes
+  progress: true         # progress output (false: none): a bar on a terminal, else plain lines
+  progress_every_episodes: 50  # without a terminal (Slurm, joblib, CI logs): a line every this
+  progress_every_s: 60         # many real episodes or seconds, whichever comes first
+  figure_every: 10       # TensorBoard: the task's figure of the policy every this many updates
+                         # (0: only the final one, final.png)
   num_threads: null      # torch intra-op threads (null: torch's default); results repeat exactly
                          # only for the same thread count (round-off grows over the updates)
 
 hydra:
+  output_subdir: null        # gpreps-train writes .hydra/ itself, once, after checking a resumed run
+  callbacks:                 # a sweep lists its failed jobs at the end (gpreps/cli.py)
+    sweep_summary:
+      _target_: gpreps.cli.SweepSummary
   run:
     dir: outputs/${hydra:runtime.choices.task}/${hydra:runtime.choices.algorithm}/seed${seed}_${now:%Y%m%d-%H%M%S}
   sweep:

@@ -10,10 +10,15 @@ from __future__ import annotations
 
 import argparse
 import csv
+import datetime
 import importlib
+import json
 import logging
+import math
 import re
+import subprocess
 import sys
+from importlib import metadata
 from pathlib import Path
 
 import hydra
@@ -23,6 +28,7 @@ from hydra.errors import InstantiationException
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from gpreps.data import atomic_write
 from gpreps.errors import ConfigError, GPREPSError, ShapeError, check_positive
 from gpreps.trainer import Trainer, derive_generator, load_policy
 
@@ -140,6 +146,31 @@ def check_model_config(cfg: DictConfig) -> None:
     raise ConfigError(f"model={choice}: {where} is not on the config search path")
 
 
+def _int_value(key: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{key}={value!r} must be an integer")
+    return value
+
+
+def check_schedule(cfg: DictConfig) -> None:
+    """The seed and the schedule of real episodes, each error naming the key the user sets."""
+    _int_value("seed", cfg.seed)
+    algo, t = cfg.algorithm, cfg.trainer
+    for key in ("initial_episodes", "episodes_per_update"):
+        check_positive(f"algorithm.{key}", _int_value(f"algorithm.{key}", algo[key]))
+    raw = OmegaConf.to_container(t, resolve=False).get("max_episodes")
+    budget = "algorithm.max_episodes" if _MAX_REF.search(str(raw)) else "trainer.max_episodes"
+    check_positive(budget, _int_value(budget, t.max_episodes))
+    if algo.initial_episodes > t.max_episodes:
+        raise ConfigError(
+            f"algorithm.initial_episodes={algo.initial_episodes} exceeds the budget "
+            f"{budget}={t.max_episodes}"
+        )
+
+
+_MAX_REF = re.compile(r"\$\{\s*algorithm\.max_episodes\s*\}")
+
+
 def build_trainer(cfg: DictConfig, run_dir: str | Path) -> Trainer:
     """Instantiate every component of ``cfg`` and wire them into a Trainer (no episode runs)."""
     check_model_config(cfg)
@@ -149,6 +180,7 @@ def build_trainer(cfg: DictConfig, run_dir: str | Path) -> Trainer:
     source = _build(algo.source, "algorithm.source")
     logger = _build(cfg.logger, "logger", run_dir=str(run_dir))
     t = cfg.trainer
+    check_schedule(cfg)
     threads = t.get("num_threads")
     if threads is not None:  # process-wide: runs repeat exactly only for the same thread count
         if isinstance(threads, bool) or not isinstance(threads, int):
@@ -187,18 +219,217 @@ def summary_line(row: dict, run_dir: str | Path) -> str:
     )
 
 
+# -- the run directory's record: the original config, the invocations, the guard -----------
+#: config keys a resumed run may change (they do not change what the run learns); any other
+#: difference from the config the run was started with refuses the resume
+SAFE_TO_CHANGE = (
+    "trainer.max_episodes",
+    "algorithm.max_episodes",
+    "trainer.progress",
+    "trainer.progress_every_episodes",
+    "trainer.progress_every_s",
+    "trainer.num_threads",
+    "trainer.eval_every",
+    "trainer.figure_every",
+    "logger",
+)
+_MISSING = object()
+
+
+def _flatten(d, prefix: str = "") -> dict:
+    """Nested dicts to ``{"a.b.c": value}`` (lists and scalars are values)."""
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict) and v:
+            out.update(_flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def config_differences(old: dict, new: dict) -> tuple[dict, dict]:
+    """``(refused, allowed)``: ``{key: (old, new)}`` of the keys whose value differs between two
+    resolved configs, split by :data:`SAFE_TO_CHANGE`."""
+    fo, fn = _flatten(old), _flatten(new)
+    refused, allowed = {}, {}
+    for k in sorted(set(fo) | set(fn)):
+        a, b = fo.get(k, _MISSING), fn.get(k, _MISSING)
+        if a == b:
+            continue
+        pair = (None if a is _MISSING else a, None if b is _MISSING else b)
+        safe = any(k == p or k.startswith(p + ".") for p in SAFE_TO_CHANGE)
+        (allowed if safe else refused)[k] = pair
+    return refused, allowed
+
+
+def run_config_path(run_dir: str | Path) -> Path:
+    return Path(run_dir) / ".hydra" / "config.yaml"
+
+
+def guard_resume(cfg: DictConfig, run_dir: str | Path) -> dict:
+    """Refuse (one-line ConfigError, nothing written) to continue the run in ``run_dir`` with a
+    config that differs from the one it was started with in anything that defines the run (the
+    task and its constants, the algorithm, the model, the seed, the schedule); return the
+    differences that are safe (:data:`SAFE_TO_CHANGE`), ``{}`` for a new run."""
+    path = run_config_path(run_dir)
+    if not path.exists():
+        return {}
+    try:
+        old = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
+    except Exception as e:
+        raise ConfigError(f"{path} cannot be read ({_one_line(e)}); use a new run directory") from e
+    refused, allowed = config_differences(old, OmegaConf.to_container(cfg, resolve=True))
+    if refused:
+        rank = {"seed": 0, "task": 1, "algorithm": 2, "model": 3, "trainer": 4}
+
+        def importance(k: str):
+            return (rank.get(k.split(".")[0], 5), not k.endswith("_target_"), k)
+
+        shown = [
+            f"{k} ({refused[k][0]!r} -> {refused[k][1]!r})"
+            for k in sorted(refused, key=importance)[:6]
+        ]
+        more = f" and {len(refused) - 6} more" if len(refused) > 6 else ""
+        raise ConfigError(
+            f"{run_dir} holds a run started with other settings: {', '.join(shown)}{more}; "
+            f"resume it with the settings of {path}, or start a new run (hydra.run.dir=...); "
+            f"only {', '.join(SAFE_TO_CHANGE)} may change"
+        )
+    return allowed
+
+
+def provenance() -> dict:
+    """What made this invocation: versions, the git commit of a checkout, threads, command."""
+    import platform
+
+    import gpreps
+
+    out = {
+        "gpreps": gpreps.__version__,
+        "python": platform.python_version(),
+        "host": platform.node(),
+        "command": list(sys.argv),
+        "torch_threads": torch.get_num_threads(),
+    }
+    for pkg in ("torch", "gpytorch", "pybullet", "hydra-core", "pytorch-kinematics"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = None
+    root = Path(gpreps.__file__).resolve().parent.parent
+    out["git_commit"] = out["git_dirty"] = None
+    if (root / ".git").exists():
+        try:
+            git = ["git", "-C", str(root)]
+            run = dict(capture_output=True, text=True, timeout=10, check=True)
+            out["git_commit"] = subprocess.run([*git, "rev-parse", "HEAD"], **run).stdout.strip()
+            status = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], **run)
+            out["git_dirty"] = bool(status.stdout.strip())
+        except (OSError, subprocess.SubprocessError):
+            pass
+    return out
+
+
+def record_invocation(cfg: DictConfig, run_dir: str | Path, changed: dict, **extra) -> None:
+    """Write the run's original config on its first start (``.hydra/config.yaml``, ``hydra.yaml``,
+    ``overrides.yaml``: never overwritten later) and append this invocation to
+    ``.hydra/invocations.jsonl`` (time, overrides, the safe keys it changed, provenance)."""
+    hydra_dir = Path(run_dir) / ".hydra"
+    hydra_dir.mkdir(parents=True, exist_ok=True)
+    hc = HydraConfig.get()
+    overrides = list(hc.overrides.task)
+    if not run_config_path(run_dir).exists():
+        files = {
+            "hydra.yaml": OmegaConf.to_yaml(OmegaConf.create({"hydra": hc})),
+            "overrides.yaml": OmegaConf.to_yaml(OmegaConf.create(overrides)),
+            "config.yaml": OmegaConf.to_yaml(cfg),  # last: its presence marks a started run
+        }
+        for name, text in files.items():
+            atomic_write(hydra_dir / name, lambda f, t=text: f.write(t.encode()))
+    entry = {
+        "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "overrides": overrides,
+        "changed": {k: list(v) for k, v in changed.items()},
+        **provenance(),
+        **extra,
+    }
+    with open(hydra_dir / "invocations.jsonl", "a") as f:
+        f.write(json.dumps(entry, default=str) + "\n")
+
+
+def _multirun() -> bool:
+    from hydra.types import RunMode
+
+    return HydraConfig.get().mode == RunMode.MULTIRUN
+
+
+#: in a sweep, a failed job leaves its error here (and the sweep goes on); see SweepSummary
+ERROR_FILE = "error.txt"
+
+
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
 def train_job(cfg: DictConfig) -> float:
-    """One Hydra job: build the Trainer of ``cfg``, run it, print the summary line."""
+    """One Hydra job: check the run dir, build the Trainer of ``cfg``, run it, print the summary.
+
+    In a sweep (``-m``) a job that fails writes its error to ``<job dir>/error.txt`` and returns
+    NaN, so the other jobs finish; :class:`SweepSummary` lists the failed jobs at the end."""
     run_dir = HydraConfig.get().runtime.output_dir
+    multirun = _multirun()
+    (Path(run_dir) / ERROR_FILE).unlink(missing_ok=True)  # a previous attempt's (recorded) error
     try:
+        changed = guard_resume(cfg, run_dir)
         trainer = build_trainer(cfg, run_dir)
+        record_invocation(cfg, run_dir, changed)
         row = trainer.run()
-    except GPREPSError as e:
-        print(f"gpreps: error: {e}", file=sys.stderr)
+    except Exception as e:
+        gpreps_error = isinstance(e, GPREPSError)
+        message = f"gpreps: error: {e}" if gpreps_error else f"gpreps: {type(e).__name__}: {e}"
+        if multirun:
+            import traceback
+
+            print(f"{message} (job {run_dir})", file=sys.stderr)
+            Path(run_dir).mkdir(parents=True, exist_ok=True)
+            text = message + "\n" + ("" if gpreps_error else traceback.format_exc())
+            atomic_write(Path(run_dir) / ERROR_FILE, lambda f: f.write(text.encode()))
+            return float("nan")
+        if not gpreps_error:
+            raise
+        print(message, file=sys.stderr)
         raise SystemExit(2) from e
     print(summary_line(row, run_dir))
     return float(row.get("eval_reward", float("nan")))
+
+
+try:
+    from hydra.experimental.callback import Callback as _HydraCallback
+except ImportError:  # pragma: no cover - hydra-core < 1.1
+    _HydraCallback = object
+
+
+class SweepSummary(_HydraCallback):
+    """Hydra callback (``conf/config.yaml``): after a sweep, the jobs that failed, with their
+    errors; exit status 2 if any did."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        import time
+
+        self.start = time.time()
+
+    def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
+        sweep = Path(config.hydra.sweep.dir)
+        start = getattr(self, "start", 0.0)
+        failed = sorted(
+            p for p in sweep.glob(f"*/{ERROR_FILE}") if p.stat().st_mtime >= start - 1.0
+        )
+        if not failed:
+            return
+        lines = [f"gpreps: {len(failed)} job(s) of the sweep in {sweep} failed:"]
+        for p in failed:
+            first = p.read_text().splitlines()[0] if p.read_text() else "?"
+            lines.append(f"  {p.parent.name}: {first}")
+        print("\n".join(lines), file=sys.stderr)
+        raise SystemExit(2)
 
 
 def train() -> None:
@@ -236,11 +467,50 @@ def read_contexts(path: str | Path, names: list[str]) -> torch.Tensor:
     return torch.tensor(values, dtype=torch.float64)
 
 
+def check_run_dir(run_dir: str | Path) -> Path:
+    """``run_dir`` as a Path if it is a gpreps-train run directory, else a one-line error."""
+    run_dir = Path(run_dir)
+    if not run_dir.exists():
+        raise ConfigError(f"run directory {run_dir} does not exist")
+    if not run_dir.is_dir():
+        raise ConfigError(f"{run_dir} is a file, not a gpreps-train run directory")
+    if not run_config_path(run_dir).is_file():
+        raise ConfigError(
+            f"{run_dir} has no .hydra/config.yaml: not a gpreps-train run directory (or one "
+            "whose first start failed before any episode)"
+        )
+    if not (run_dir / "policy.pt").is_file():
+        raise ConfigError(f"{run_dir} has no policy.pt yet (no update has finished)")
+    return run_dir
+
+
 def load_run_task(run_dir: str | Path):
     """The task of a gpreps-train run, rebuilt from its ``.hydra/config.yaml`` (a task of the
     user's own module needs that module importable, as when training: PYTHONPATH)."""
-    cfg = OmegaConf.load(Path(run_dir) / ".hydra" / "config.yaml")
+    cfg = OmegaConf.load(run_config_path(run_dir))
     return _build(cfg.task, "task")
+
+
+def check_eval_contexts(task, contexts: torch.Tensor, allow_extrapolation: bool) -> None:
+    """NaN contexts are refused; contexts outside the task's box too, unless allowed (then a
+    warning names them)."""
+    bad = ~torch.isfinite(contexts).all(-1)
+    if bool(bad.any()):
+        rows = (bad.nonzero()[:, 0] + 1).tolist()
+        raise ConfigError(f"contexts {rows[:5]} (1-based rows) are not finite numbers")
+    low, high = task.context_low.to(contexts), task.context_high.to(contexts)
+    out = ((contexts < low) | (contexts > high)).any(-1)
+    if not bool(out.any()):
+        return
+    rows = (out.nonzero()[:, 0] + 1).tolist()
+    box = ", ".join(
+        f"{n} in [{lo:g}, {hi:g}]"
+        for n, lo, hi in zip(task.context_names, low.tolist(), high.tolist())
+    )
+    text = f"{len(rows)} contexts (rows {rows[:5]}) lie outside the task's box ({box})"
+    if not allow_extrapolation:
+        raise ConfigError(f"{text}; pass --allow-extrapolation to evaluate them anyway")
+    print(f"gpreps-eval: warning: {text}: the policy extrapolates", file=sys.stderr)
 
 
 def evaluate_run(
@@ -265,6 +535,7 @@ def evaluate_run(
         row["reward"] = float(reward[i])
         row["error"] = float(error[i])
         row.update({k: float(v[i]) for k, v in flags.items()})
+        row.update({f"omega_{j}": float(omegas[i, j]) for j in range(omegas.shape[1])})
         rows.append(row)
     return rows
 
@@ -275,22 +546,35 @@ def evaluate(argv: list[str] | None = None) -> None:
     )
     p.add_argument("run_dir", help="a gpreps-train run directory")
     p.add_argument("--contexts", required=True, help="CSV, header = the task's context_names")
-    p.add_argument("--out", required=True, help="output CSV (context, reward, error, flags)")
+    p.add_argument(
+        "--out", required=True, help="output CSV (context, reward, error, flags, omega_0...)"
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of the simulator noise")
+    p.add_argument(
+        "--allow-extrapolation",
+        action="store_true",
+        help="evaluate contexts outside the task's box too (with a warning)",
+    )
     a = p.parse_args(argv)
+    out = Path(a.out)
     try:
-        task = load_run_task(a.run_dir)
+        if out.is_dir():
+            raise ConfigError(f"--out {out} is a directory; give a CSV file's path")
+        run_dir = check_run_dir(a.run_dir)
+        task = load_run_task(run_dir)
         contexts = read_contexts(a.contexts, list(task.context_names))
-        rows = evaluate_run(a.run_dir, contexts, a.seed, task=task)
-    except (GPREPSError, FileNotFoundError) as e:
+        check_eval_contexts(task, contexts, a.allow_extrapolation)
+        out.parent.mkdir(parents=True, exist_ok=True)  # before the evaluation, not after
+        rows = evaluate_run(run_dir, contexts, a.seed, task=task)
+    except (GPREPSError, OSError) as e:
         print(f"gpreps-eval: error: {e}", file=sys.stderr)
         raise SystemExit(2) from e
-    with open(a.out, "w", newline="") as f:
+    with open(out, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    err = sum(r["error"] for r in rows) / len(rows)
-    print(f"gpreps-eval: {len(rows)} contexts, mean error {err:.4g}, written to {a.out}")
+    err = math.fsum(r["error"] for r in rows) / len(rows)
+    print(f"gpreps-eval: {len(rows)} contexts, mean error {err:.4g}, written to {out}")
 
 
 if __name__ == "__main__":

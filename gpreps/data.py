@@ -156,7 +156,12 @@ def safe_torch_load(path: Path, what: str) -> Any:
     except FileNotFoundError:
         raise
     except Exception as e:  # unpickling errors, truncated zip, foreign objects
-        raise StoreError(f"{what} {path} cannot be loaded safely: {type(e).__name__}: {e}") from e
+        # torch's own text is not shown: it suggests weights_only=False, which would run code
+        # from the file
+        raise StoreError(
+            f"{what} {path} cannot be loaded safely ({type(e).__name__}): it is corrupt, "
+            "truncated or not a file gpreps wrote"
+        ) from e
 
 
 def set_aside(path: Path, folder: Path, why: str) -> Path:

@@ -120,10 +120,10 @@ def test_tests_and_experiments_imports_are_declared(folder, extras):
 
 def test_every_extra_is_used_or_named_for_a_feature():
     extras = PYPROJECT["project"]["optional-dependencies"]
-    assert set(extras) == {"experiments", "slurm", "hockey", "test"}
+    assert set(extras) == {"experiments", "slurm", "ray", "hockey", "test"}
     assert "gpreps[experiments]" in extras["test"]  # the tests run the experiments' scripts
     assert "gpreps[hockey]" in extras["test"]  # and the hockey task
-    assert not (_declared("hockey") | _declared("slurm")) & _declared()
+    assert not (_declared("hockey") | _declared("slurm") | _declared("ray")) & _declared()
     launchers = " ".join(p.read_text() for p in (ROOT / "conf" / "experiment").glob("*.yaml"))
     assert "hydra/launcher: joblib" in launchers  # hydra-joblib-launcher (experiments)
 

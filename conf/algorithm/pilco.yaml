@@ -11,4 +11,4 @@ source:
   iterations: 100          # L-BFGS iterations of the evidence
 initial_episodes: 22       # ~6 s of random experience: a random controller falls within 0.27 s (mean of 40)
 episodes_per_update: 1
-max_episodes: 10
+max_episodes: 40       # default budget of real episodes (trainer.max_episodes)
