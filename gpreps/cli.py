@@ -30,6 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from gpreps.data import atomic_write
 from gpreps.errors import ConfigError, GPREPSError, ShapeError, check_positive
+from gpreps.loggers import flatten_config
 from gpreps.trainer import Trainer, derive_generator, load_policy
 
 log = logging.getLogger(__name__)
@@ -199,7 +200,22 @@ def build_trainer(cfg: DictConfig, run_dir: str | Path) -> Trainer:
         eval_every=int(t.eval_every),
         logger=logger,
         progress=bool(t.progress),
+        progress_label=_job_label(),
+        progress_every_episodes=int(t.get("progress_every_episodes", 50)),
+        progress_every_s=float(t.get("progress_every_s", 60.0)),
+        figure_every=int(t.get("figure_every", 10)),
     )
+
+
+def _job_label() -> str:
+    """In a sweep, which job a progress line belongs to (``<num> <overrides>``), else ''."""
+    try:
+        hc = HydraConfig.get()
+    except ValueError:  # not under Hydra (tests, scripts)
+        return ""
+    if not _multirun():
+        return ""
+    return f"{hc.job.num} {hc.job.override_dirname}".strip()
 
 
 def summary_line(row: dict, run_dir: str | Path) -> str:
@@ -381,6 +397,9 @@ def train_job(cfg: DictConfig) -> float:
         changed = guard_resume(cfg, run_dir)
         trainer = build_trainer(cfg, run_dir)
         record_invocation(cfg, run_dir, changed)
+        log_config = getattr(trainer.logger, "log_config", None)  # TensorBoard: text + HParams
+        if log_config is not None:
+            log_config(OmegaConf.to_yaml(cfg, resolve=True), flatten_config(cfg))
         row = trainer.run()
     except Exception as e:
         gpreps_error = isinstance(e, GPREPSError)

@@ -1,13 +1,88 @@
 """Loggers (the :class:`gpreps.interfaces.Logger` protocol): TensorBoard and a no-op. Every
-artefact goes under the run dir."""
+artefact goes under the run dir.
+
+TensorBoard tags are grouped by :func:`scalar_tag` (``eval/eval_error``, ``update/kl``,
+``model/model_flight_error``, ``time/wall_s``, ``train/train_reward``), so the dashboard opens
+on the evaluation curves; ``metrics.csv`` keeps the plain names. Besides the protocol's
+methods both loggers have :meth:`TensorBoardLogger.log_config` (the composed config as text and
+the run's hyper-parameters in TensorBoard's HParams plugin, e.g. from :func:`flatten_config`) and
+:meth:`TensorBoardLogger.end_run` (the run's status for that table; the Trainer calls it).
+"""
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from pathlib import Path
+from typing import Any
 
 from gpreps.interfaces import Logger
 
-__all__ = ["Logger", "NullLogger", "TensorBoardLogger"]
+__all__ = [
+    "HPARAM_METRICS",
+    "Logger",
+    "NullLogger",
+    "TensorBoardLogger",
+    "flatten_config",
+    "scalar_group",
+    "scalar_tag",
+]
+
+Scalar = float | int | str | bool
+
+#: what the Trainer logs under ``train/`` (the rest: see :func:`scalar_group`)
+TRAIN_KEYS = frozenset({"train_reward", "failed_episodes", "episode", "update"})
+
+#: the metrics of the HParams table by default (metrics.csv names; their last logged values)
+HPARAM_METRICS = ("eval_reward", "eval_error", "eval_error_max", "train_reward")
+
+
+def scalar_group(key: str) -> str:
+    """The TensorBoard group of a metrics.csv column: ``eval`` (``eval_*``), ``model``
+    (``model_*``: the forward models' quality), ``time`` (``*_s``: seconds), ``train`` (the
+    real episodes: :data:`TRAIN_KEYS`), else ``update`` (the learner's and the sample
+    source's numbers: kl, eta, ess, entropy, samples, dropped_*, ...)."""
+    if key.startswith("eval_"):
+        return "eval"
+    if key.startswith("model_"):
+        return "model"
+    if key.endswith("_s"):
+        return "time"
+    if key in TRAIN_KEYS:
+        return "train"
+    return "update"
+
+
+def scalar_tag(key: str) -> str:
+    """``<group>/<key>`` (:func:`scalar_group`); a key that already holds a ``/`` is kept."""
+    return key if "/" in key else f"{scalar_group(key)}/{key}"
+
+
+def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Scalar]:
+    """Nested mappings flattened to dotted keys (``algorithm.learner.epsilon``), scalars only:
+    bool, int, float and str are kept, lists (and anything else) become their ``str``, None
+    values are left out (TensorBoard's HParams plugin has no null). An OmegaConf config is
+    resolved first."""
+    try:
+        from omegaconf import DictConfig, OmegaConf
+
+        if isinstance(cfg, DictConfig):
+            cfg = OmegaConf.to_container(cfg, resolve=True)
+    except ImportError:  # pragma: no cover - omegaconf comes with hydra
+        pass
+    out: dict[str, Scalar] = {}
+    for k, v in cfg.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten_config(v, key + "."))
+        elif v is None:
+            continue
+        elif isinstance(v, (bool, int, float, str)):
+            out[key] = v
+        elif isinstance(v, (list, tuple)):
+            out[key] = str(list(v))
+        else:
+            out[key] = str(v)
+    return out
 
 
 class NullLogger:
@@ -22,6 +97,17 @@ class NullLogger:
     def log_figure(self, step: int, tag: str, figure) -> None:
         pass
 
+    def log_config(
+        self,
+        config_yaml: str,
+        hparams: Mapping[str, Scalar],
+        metrics: Iterable[str] | None = None,
+    ) -> None:
+        pass
+
+    def end_run(self, success: bool = True) -> None:
+        pass
+
     def set_purge_step(self, step: int | None) -> None:
         pass
 
@@ -32,6 +118,7 @@ class NullLogger:
 class TensorBoardLogger:
     """TensorBoard event files in ``<run_dir>/<subdir>``; x-axis = real episodes so far.
 
+    Scalars are tagged ``prefix + scalar_tag(key)`` (grouped, see :func:`scalar_group`).
     ``purge_step`` (set by the Trainer on resume) drops events a killed run logged after its
     last checkpoint, so a resumed curve has no duplicate points.
     """
@@ -41,6 +128,8 @@ class TensorBoardLogger:
         self.prefix = prefix
         self._writer = None
         self._purge_step: int | None = None
+        self._pending_config: tuple[str, dict[str, Scalar], list[str]] | None = None
+        self._hparams_written = False
 
     def set_purge_step(self, step: int | None) -> None:
         self._purge_step = step
@@ -54,14 +143,93 @@ class TensorBoardLogger:
         return self._writer
 
     def log_scalars(self, step: int, scalars: dict[str, float]) -> None:
+        self._write_config()
         for k, v in scalars.items():
-            self.writer.add_scalar(self.prefix + k, float(v), global_step=int(step))
+            self.writer.add_scalar(self.prefix + scalar_tag(k), float(v), global_step=int(step))
         self.writer.flush()
 
     def log_figure(self, step: int, tag: str, figure) -> None:
-        self.writer.add_figure(self.prefix + tag, figure, global_step=int(step))
+        """Log a matplotlib figure (not closed here: the caller closes it)."""
+        self._write_config()
+        self.writer.add_figure(self.prefix + tag, figure, global_step=int(step), close=False)
+        self.writer.flush()
+
+    def log_config(
+        self,
+        config_yaml: str,
+        hparams: Mapping[str, Scalar],
+        metrics: Iterable[str] | None = None,
+    ) -> None:
+        """The composed config (text tag ``config``) and the run's hyper-parameters
+        (HParams plugin), in this run's own event file (not a sub-run as
+        ``SummaryWriter.add_hparams`` makes).
+
+        Args:
+            config_yaml: the composed config, e.g. ``OmegaConf.to_yaml(cfg)``.
+            hparams: name -> bool/int/float/str (e.g. :func:`flatten_config` of the config);
+                other values are logged as their ``str``, None left out.
+            metrics: the HParams table's metric columns, as metrics.csv names (a dict's keys;
+                default :data:`HPARAM_METRICS`). The table shows each one's last logged
+                value, so it holds the final values at the end of the run, no placeholders.
+
+        Written with the first scalars or figure (after the Trainer has set the purge step
+        of a resumed run), at step 0, or at the resumed step on a resume.
+        """
+        hp: dict[str, Scalar] = {}
+        for k, v in hparams.items():
+            if v is None:
+                continue
+            hp[str(k)] = v if isinstance(v, (bool, int, float, str)) else str(v)
+        names = list(metrics) if metrics is not None else list(HPARAM_METRICS)
+        self._pending_config = (str(config_yaml), hp, names)
+
+    def _write_config(self) -> None:
+        if self._pending_config is None:
+            return
+        from torch.utils.tensorboard.summary import hparams as hparams_summary
+
+        config_yaml, hp, names = self._pending_config
+        self._pending_config = None
+        step = 0 if self._purge_step is None else max(int(self._purge_step) - 1, 0)
+        # indented: a Markdown code block, so the YAML's indentation survives
+        text = "\n".join("    " + line for line in config_yaml.splitlines())
+        self.writer.add_text(self.prefix + "config", text, global_step=step)
+        metric_tags = {self.prefix + scalar_tag(m): 0.0 for m in names}
+        exp, ssi, _ = hparams_summary(hp, metric_tags)
+        self.writer.file_writer.add_summary(exp, step)
+        self.writer.file_writer.add_summary(ssi, step)
+        self._hparams_written = True
+        self.writer.flush()
+
+    def end_run(self, success: bool = True) -> None:
+        """The run's end for the HParams table (status success or failure); only after
+        :meth:`log_config`."""
+        self._write_config()
+        if not self._hparams_written:
+            return
+        from tensorboard.compat.proto.summary_pb2 import Summary, SummaryMetadata
+        from tensorboard.plugins.hparams.api_pb2 import Status
+        from tensorboard.plugins.hparams.metadata import (
+            PLUGIN_DATA_VERSION,
+            PLUGIN_NAME,
+            SESSION_END_INFO_TAG,
+        )
+        from tensorboard.plugins.hparams.plugin_data_pb2 import HParamsPluginData, SessionEndInfo
+
+        status = Status.Value("STATUS_SUCCESS" if success else "STATUS_FAILURE")
+        content = HParamsPluginData(
+            session_end_info=SessionEndInfo(status=status), version=PLUGIN_DATA_VERSION
+        )
+        meta = SummaryMetadata(
+            plugin_data=SummaryMetadata.PluginData(
+                plugin_name=PLUGIN_NAME, content=content.SerializeToString()
+            )
+        )
+        sei = Summary(value=[Summary.Value(tag=SESSION_END_INFO_TAG, metadata=meta)])
+        self.writer.file_writer.add_summary(sei)
         self.writer.flush()
 
     def close(self) -> None:
+        self._write_config()
         if self._writer is not None:
             self._writer.close()

@@ -81,3 +81,43 @@ def pendulum_figure(task, outcome: dict):
     axes[0].legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     return fig
+
+
+def cannon_figure(task, ball: torch.Tensor, contexts: torch.Tensor):
+    """The cannon's ball paths until they land, one per target, each target marked (a cross
+    in its path's colour) with its error (m) in the legend: ``ball (K, T+1, 4)`` for
+    ``contexts (K, 2)`` (distance, height) of a CannonTask."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from gpreps.tasks.base import before_landing
+
+    errors = task.error({"ball": ball}, contexts)
+    fig, ax = plt.subplots(figsize=(7, 3.6))
+    for k in range(contexts.shape[0]):
+        n = int(before_landing(ball[k, :, 1]).sum()) + 1
+        color = f"C{k % 10}"
+        ax.plot(ball[k, :n, 0].numpy(), ball[k, :n, 1].numpy(), ".-", color=color, ms=3, lw=1)
+        ax.plot(
+            float(contexts[k, 0]),
+            float(contexts[k, 1]),
+            "x",
+            color=color,
+            ms=10,
+            mew=2,
+            label=f"({contexts[k, 0]:.1f}, {contexts[k, 1]:.1f}) m: error {errors[k]:.2f} m",
+        )
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set(
+        xlabel="distance (m)",
+        ylabel="height (m)",
+        title=f"policy mean: mean error {float(errors.mean()):.2f} m",
+    )
+    ax.set_xlim(-0.3, max(float(task.context_high[0]) + 1.0, 1.0))
+    top = max(float(task.context_high[1]), float(ball[..., 1].max())) + 0.5
+    ax.set_ylim(-0.3, min(top, 3.0 * float(task.context_high[1]) + 3.0))
+    ax.legend(loc="upper right", fontsize=7)
+    fig.tight_layout()
+    return fig

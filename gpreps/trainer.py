@@ -18,7 +18,14 @@ Run directory (``run_dir``)::
     checkpoint.pt    trainer state after the last update (policy, learner, source, metrics)
     policy.pt        the current upper-level policy (torch.load(..., weights_only=True))
     metrics.csv      one row per policy update
-    tb/              TensorBoard events
+    tb/              TensorBoard events (scalars grouped eval/ update/ model/ time/ train/, the
+                     task's figure of the policy every ``figure_every`` updates)
+    final.png        the task's figure of the final policy
+
+Progress (``progress=True``): ``gpreps: run dir <path>`` on stdout when the run starts; on
+stderr a tqdm bar where stderr is a terminal (or a notebook), else (Slurm, joblib, CI logs) one
+plain line every ``progress_every_episodes`` real episodes or ``progress_every_s`` seconds,
+``[job <progress_label>] 120/1000 episodes, reward -0.31, eval error 0.42, 2.1 min``.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import importlib
 import io
 import logging
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -101,6 +109,137 @@ def load_policy(path: str | Path):
     return policy_from_dict(d, str(path))
 
 
+def _in_notebook() -> bool:
+    """Whether this runs in a Jupyter kernel (where tqdm.auto draws a widget)."""
+    ipython = sys.modules.get("IPython")
+    if ipython is None:
+        return False
+    try:
+        shell = ipython.get_ipython()
+    except Exception:  # noqa: BLE001 - an odd IPython: no notebook
+        return False
+    return shell is not None and hasattr(shell, "kernel")
+
+
+def _interactive(stream) -> bool:
+    """A terminal (or a notebook) redraws a progress bar in place; a log file does not."""
+    try:
+        if stream.isatty():
+            return True
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False
+    return _in_notebook()
+
+
+class Progress:
+    """Progress over real episodes: a tqdm bar where ``stream`` (default: ``sys.stderr``) is a
+    terminal, else one plain line (no carriage returns) every ``every_episodes`` real episodes
+    or ``every_s`` seconds since the previous line, whichever comes first, each starting with
+    ``[job <label>]`` (``gpreps:`` without a label); nothing when ``enabled`` is False.
+
+    A run of E episodes lasting T seconds writes at most ``E / every_episodes + T / every_s
+    + 2`` lines (the start, the checks at each episode, the end).
+    """
+
+    def __init__(
+        self,
+        total: int,
+        done: int,
+        *,
+        label: str = "",
+        every_episodes: int = 50,
+        every_s: float = 60.0,
+        elapsed=None,
+        enabled: bool = True,
+        stream=None,
+    ) -> None:
+        self.stream = stream if stream is not None else sys.stderr
+        self.total, self.done = int(total), int(done)
+        self.label = str(label)
+        self.every_episodes, self.every_s = int(every_episodes), float(every_s)
+        start = time.perf_counter()
+        self.elapsed = elapsed if elapsed is not None else (lambda: time.perf_counter() - start)
+        self.prefix = f"[job {self.label}]" if self.label else "gpreps:"
+        self.bar = None
+        self.mode = "off"
+        if enabled:
+            self.mode = "bar" if _interactive(self.stream) else "lines"
+        if self.mode == "bar":
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(
+                total=self.total,
+                initial=self.done,
+                desc=f"{self.prefix} real episodes" if self.label else "real episodes",
+                unit="ep",
+                dynamic_ncols=True,
+                file=self.stream,
+            )
+        self._since = 0  # episodes since the last line
+        self._rewards: list[float] = []
+        self._last_line = self.elapsed()
+        self._eval_error: float | None = None
+
+    def _line(self, text: str) -> None:
+        print(text, file=self.stream, flush=True)
+        self._since, self._rewards = 0, []
+        self._last_line = self.elapsed()
+
+    def _status(self) -> str:
+        parts = [f"{self.prefix} {self.done}/{self.total} episodes"]
+        finite = [r for r in self._rewards if math.isfinite(r)]
+        if finite:
+            parts.append(f"reward {sum(finite) / len(finite):.3g}")
+        if self._eval_error is not None:
+            parts.append(f"eval error {self._eval_error:.3g}")
+        t = self.elapsed()
+        parts.append(f"{t:.0f} s" if t < 60 else f"{t / 60:.1f} min")
+        return ", ".join(parts)
+
+    def start(self, update: int = 0) -> None:
+        if self.mode == "lines":
+            how = f"resuming after update {update}" if update else "starting"
+            self._line(f"{self._status()}, {how}")
+
+    def episodes(self, episodes: list[Episode]) -> None:
+        """Real episodes just stored."""
+        if not episodes:
+            return
+        self.done += len(episodes)
+        if self.bar is not None:
+            self.bar.update(len(episodes))
+            self.bar.set_postfix(reward=f"{episodes[-1].reward:.3g}")
+        elif self.mode == "lines":
+            self._since += len(episodes)
+            self._rewards += [float(e.reward) for e in episodes]
+            due = (
+                self._since >= self.every_episodes
+                or self.elapsed() - self._last_line >= self.every_s
+            )
+            if due and self.done < self.total:  # the last one: finish() says it
+                self._line(self._status())
+
+    def row(self, row: dict) -> None:
+        """A metrics row (its evaluation, if any, goes into the next lines)."""
+        if "eval_error" in row and math.isfinite(float(row["eval_error"])):
+            self._eval_error = float(row["eval_error"])
+
+    def finish(self) -> None:
+        if self.mode == "lines":
+            self._line(f"{self._status()}, done")
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+def _close_figure(fig) -> None:
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
 class Trainer:
     """Runs the loop for any (task, learner, source); see the module docstring.
 
@@ -115,7 +254,14 @@ class Trainer:
         episodes_per_update: real episodes between updates (the paper's N).
         eval_every: evaluate the policy mean every this many updates (and at the end).
         logger: TensorBoard or None.
-        progress: show a progress bar over real episodes.
+        progress: progress output (see the module docstring); False: none at all.
+        progress_label: which job this is, at the start of each progress line (e.g. Hydra's
+            job number and override dirname in a sweep); "" for none.
+        progress_every_episodes: without a terminal, a progress line every this many real
+            episodes ...
+        progress_every_s: ... or every this many seconds, whichever comes first.
+        figure_every: log the task's figure of the policy every this many updates (and of
+            the initial policy); 0: only the final one (``final.png``, tag ``final_policy``).
     """
 
     def __init__(
@@ -131,8 +277,15 @@ class Trainer:
         eval_every: int = 1,
         logger: Logger | None = None,
         progress: bool = True,
+        progress_label: str = "",
+        progress_every_episodes: int = 50,
+        progress_every_s: float = 60.0,
+        figure_every: int = 10,
     ) -> None:
         check_positive("trainer.max_episodes", max_episodes)
+        check_positive("trainer.progress_every_episodes", progress_every_episodes)
+        check_positive("trainer.progress_every_s", progress_every_s)
+        check_positive("trainer.figure_every", figure_every, allow_zero=True)
         check_positive("trainer.initial_episodes", initial_episodes)
         check_positive("trainer.episodes_per_update", episodes_per_update)
         check_positive("trainer.eval_every", eval_every)
@@ -150,6 +303,10 @@ class Trainer:
         self.eval_every = int(eval_every)
         self.logger = logger if logger is not None else NullLogger()
         self.progress = progress
+        self.progress_label = str(progress_label)
+        self.progress_every_episodes = int(progress_every_episodes)
+        self.progress_every_s = float(progress_every_s)
+        self.figure_every = int(figure_every)
 
         self.policy = learner.init_policy(task.initial_policy())
         if (self.policy.context_dim, self.policy.omega_dim) != (task.context_dim, task.omega_dim):
@@ -225,10 +382,14 @@ class Trainer:
         atomic_torch_save(policy_to_dict(self.policy), self.run_dir / "policy.pt")
         self._write_metrics_csv()
 
+    #: metrics.csv's first columns, in this order, wherever some row has them (row 0 has no
+    #: train_reward: no episode yet; its cell is empty)
+    CSV_LEAD = ("update", "episode", "experience_s", "train_reward", "failed_episodes")
+
     def _write_metrics_csv(self) -> None:
         if not self.metrics:
             return
-        keys: list[str] = []
+        keys = [k for k in self.CSV_LEAD if any(k in row for row in self.metrics)]
         for row in self.metrics:
             keys += [k for k in row if k not in keys]
         buf = io.StringIO()
@@ -316,15 +477,17 @@ class Trainer:
         return out
 
     def _row(self, episodes: int, stats: dict[str, float], evaluation: dict[str, float]) -> dict:
-        usable = self.store.usable()
+        done = self.store.episodes[:episodes]
+        usable = [e for e in done if not e.failed]
         recent = [e.reward for e in usable[-self.episodes_per_update :]]
-        row = {
+        row: dict[str, float] = {
             "update": self.iteration,
             "episode": episodes,
-            "experience_s": sum(e.duration for e in self.store.episodes[:episodes]),
-            "train_reward": sum(recent) / max(len(recent), 1),
-            "failed_episodes": sum(e.failed for e in self.store.episodes[:episodes]),
+            "experience_s": sum(e.duration for e in done),
         }
+        if recent:  # none before the first episode: no made-up value
+            row["train_reward"] = sum(recent) / len(recent)
+        row["failed_episodes"] = sum(e.failed for e in done)
         row.update(evaluation)
         row.update(stats)
         ent = self.policy.entropy(self.task.eval_contexts())
@@ -334,21 +497,29 @@ class Trainer:
 
     def run(self) -> dict[str, float]:
         """Run until ``max_episodes`` real episodes are stored and used; return the last row."""
-        from tqdm.auto import tqdm
-
-        bar = tqdm(
-            total=self.max_episodes,
-            initial=len(self.store),
-            desc="real episodes",
-            unit="ep",
-            disable=not self.progress,
-            dynamic_ncols=True,
+        if self.progress:
+            print(f"gpreps: run dir {self.run_dir.absolute()}", flush=True)
+        progress = Progress(
+            self.max_episodes,
+            len(self.store),
+            label=self.progress_label,
+            every_episodes=self.progress_every_episodes,
+            every_s=self.progress_every_s,
+            elapsed=lambda: time.perf_counter() - self._wall_start,
+            enabled=self.progress,
         )
+        success = False
         try:
+            if self.metrics:
+                progress.row(self.metrics[-1])
+            progress.start(self.iteration)
             if not self.metrics:
                 row = self._row(0, {}, self.evaluate())
                 self.metrics.append(row)
                 self.logger.log_scalars(0, row)
+                progress.row(row)
+                if self.figure_every:
+                    self._policy_figure(0)
             while True:
                 target = self.episodes_after(self.iteration + 1)
                 if self.iteration > 0 and target <= self.metrics[-1]["episode"]:
@@ -356,24 +527,58 @@ class Trainer:
                 new = range(len(self.store), target)
                 step = 1 if not getattr(self.task, "batch_execution", False) else len(new)
                 for start in range(new.start, new.stop, max(step, 1)):
-                    eps = self.collect(range(start, min(start + step, new.stop)))
-                    bar.update(len(eps))
-                    bar.set_postfix(reward=f"{eps[-1].reward:.3g}")
-                self.update(target)
+                    progress.episodes(self.collect(range(start, min(start + step, new.stop))))
+                progress.row(self.update(target))
             self._final_figure()
+            progress.finish()
+            success = True
             return dict(self.metrics[-1])
         finally:
-            bar.close()
-            self.logger.close()
+            progress.close()
+            try:
+                end_run = getattr(self.logger, "end_run", None)
+                if end_run is not None:
+                    end_run(success)
+            finally:
+                self.logger.close()
 
-    def _final_figure(self) -> None:
-        """The task's figure of the final policy: TensorBoard and ``<run_dir>/final.png``."""
-        with torch.no_grad():
-            fig = self.task.figure(self.policy)
+    def _figure(self):
+        """The task's figure of the current policy (None: the task has none); the global RNG
+        is left as it was (a task may draw its figure's noise from it)."""
+        with torch.no_grad(), torch.random.fork_rng(devices=[]):
+            return self.task.figure(self.policy)
+
+    def _policy_figure(self, step: int) -> None:
+        """The task's figure of the policy now, to the logger as ``policy`` (skipped for the
+        NullLogger; a figure that fails is a warning, not the end of the run)."""
+        if isinstance(self.logger, NullLogger):
+            return
+        try:
+            fig = self._figure()
+        except Exception:  # noqa: BLE001 - a figure is for the eye; training goes on
+            log.warning("the task's figure of the policy failed at step %d", step, exc_info=True)
+            return
         if fig is None:
             return
-        fig.savefig(self.run_dir / "final.png", dpi=110)
-        self.logger.log_figure(int(self.metrics[-1]["episode"]), "final_policy", fig)
+        try:
+            self.logger.log_figure(step, "policy", fig)
+        finally:
+            _close_figure(fig)
+
+    def _final_figure(self) -> None:
+        """The task's figure of the final policy: TensorBoard (``final_policy``, and the last
+        ``policy`` image where the last update drew none) and ``<run_dir>/final.png``."""
+        fig = self._figure()
+        if fig is None:
+            return
+        try:
+            fig.savefig(self.run_dir / "final.png", dpi=110)
+            step = int(self.metrics[-1]["episode"])
+            self.logger.log_figure(step, "final_policy", fig)
+            if self.figure_every and self.iteration % self.figure_every:
+                self.logger.log_figure(step, "policy", fig)
+        finally:
+            _close_figure(fig)
 
     def update(self, episodes: int) -> dict[str, float]:
         """One policy update using the first ``episodes`` stored episodes."""
@@ -399,6 +604,8 @@ class Trainer:
         self.metrics.append(row)
         # Log before the checkpoint: on resume, events after the checkpoint are purged.
         self.logger.log_scalars(episodes, row)
+        if self.figure_every and self.iteration % self.figure_every == 0:
+            self._policy_figure(episodes)
         self._checkpoint(episodes)
         log.debug("update %d after %d episodes: %s", self.iteration, episodes, row)
         return row

@@ -269,3 +269,124 @@ def test_a_policy_file_naming_a_missing_class_is_a_store_error(tmp_path):
     torch.save({"format": POLICY_FORMAT, "class": "gpreps.nosuch.Policy", "state": {}}, path)
     with pytest.raises(StoreError, match="gpreps.nosuch.Policy"):
         load_policy(path)
+
+
+# -- the forward models' one-step prediction error (model/ in TensorBoard) -----------------
+TINY_GPREPS = [
+    "algorithm=gpreps",
+    "algorithm.source.num_samples=20",
+    "algorithm.source.num_trajectories=2",
+    "model.nodes.release.gp.iterations=20",
+    "model.nodes.release.gp.num_inducing=10",
+    "model.nodes.flight.gp.iterations=20",
+    "model.nodes.flight.gp.num_inducing=10",
+    "model.nodes.flight.max_points=300",
+]
+
+
+def test_gpreps_logs_each_models_held_out_error_from_the_second_update(tmp_path):
+    import csv
+    import math
+
+    trainer = make(tmp_path, *TINY_GPREPS, "trainer.max_episodes=12")
+    trainer.run()
+    keys = ("model_release_error", "model_flight_error")
+    first, *later = trainer.metrics[1:]  # updates after 10, 11, 12 episodes
+    assert not any(k in first for k in keys)  # no previous model at the first update
+    assert len(later) == 2
+    for row in later:
+        for k in keys:
+            assert math.isfinite(row[k]) and 0 <= row[k] < 1.0, (k, row[k])
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    assert rows[1]["model_flight_error"] == "" and float(rows[2]["model_flight_error"]) >= 0
+
+
+def _episodes(task, n, seed=0):
+    from gpreps.data import Episode
+
+    g = torch.Generator().manual_seed(seed)
+    policy = task.initial_policy()
+    out = []
+    for i in range(n):
+        c = task.sample_contexts(1, g)[0]
+        w = policy.sample(c[None], g)[0].to(torch.float64)
+        o, _ = task.execute(c, w, g)
+        out.append(Episode(i, c, w, float(task.reward(o, c)), o))
+    return out
+
+
+def _errors(eps, break_node=None, predict=None):
+    from gpreps.models.graph import ForwardModelGraph, GPNode
+    from gpreps.sources import ModelRollouts
+    from gpreps.tasks.cannon import CannonTask
+
+    gp = {"num_inducing": 10, "iterations": 40}
+    graph = ForwardModelGraph(
+        {"release": GPNode(gp=gp), "flight": GPNode(delta=True, max_points=300, gp=gp)}
+    )
+    task, policy = CannonTask(), CannonTask().initial_policy()
+    src = ModelRollouts(graph, num_samples=5, num_trajectories=2)
+    first = src.draw(eps[:-4], policy, task, torch.Generator().manual_seed(0))
+    assert not any(k.startswith("model_") for k in first.info)
+    if break_node is not None:  # the fitted model predicts zeros (or what predict says)
+        graph[break_node].predict = predict or (
+            lambda X: (
+                torch.zeros(*X.shape[:-1], 4, dtype=X.dtype),
+                torch.ones(*X.shape[:-1], 4, dtype=X.dtype),
+            )
+        )
+    info = src.draw(eps, policy, task, torch.Generator().manual_seed(1)).info
+    return {k: v for k, v in info.items() if k.startswith("model_")}
+
+
+def test_a_bad_model_has_a_larger_error_than_a_fitted_one():
+    from gpreps.tasks.cannon import CannonTask
+
+    eps = _episodes(CannonTask(), 20)
+    good = _errors(eps)  # fitted on 16 episodes, tested on 4 more
+    assert set(good) == {"model_release_error", "model_flight_error"}
+    # the delta node's prediction is of the next state, compared with the next state
+    assert good["model_flight_error"] < 0.5 and good["model_release_error"] < 0.5, good
+    for node in ("release", "flight"):
+        bad = _errors(eps, break_node=node)
+        key = f"model_{node}_error"
+        assert bad[key] > 1.0 and bad[key] > 5 * good[key], (node, good, bad)
+        other = "model_flight_error" if node == "release" else "model_release_error"
+        assert bad[other] == pytest.approx(good[other])
+    # a flight model that knows nothing of the change (b_{t+1} = b_t) is no better than the
+    # changes' mean: the delta node is standardised by the spread of the change it learns
+    still = _errors(eps, "flight", predict=lambda X: (X.clone(), torch.ones_like(X)))
+    assert still["model_flight_error"] >= 1.0, still
+
+
+def test_gp_direct_logs_its_reward_models_held_out_error():
+    import math
+
+    from gpreps.sources import GPDirect
+    from gpreps.tasks.cannon import CannonTask
+
+    task = CannonTask()
+    eps = _episodes(task, 12)
+    src = GPDirect(num_samples=5, gp={"num_inducing": 10, "iterations": 20})
+    policy = task.initial_policy()
+    assert "model_reward_error" not in src.draw(eps[:8], policy, task, torch.Generator()).info
+    err = src.draw(eps, policy, task, torch.Generator()).info["model_reward_error"]
+    assert math.isfinite(err) and err > 0
+
+
+def test_the_figure_leaves_the_global_rng_alone(tmp_path):
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+    from gpreps.tasks.cannon import CannonTask
+
+    class Noisy(CannonTask):
+        def figure(self, policy):
+            torch.rand(100)  # e.g. a simulate() without a generator
+            return super().figure(policy)
+
+    t = Trainer(Noisy(), ContextualREPS(), RealEpisodes(), tmp_path / "r", progress=False)
+    torch.manual_seed(5)
+    expected = torch.rand(3)
+    torch.manual_seed(5)
+    t._figure()
+    torch.testing.assert_close(torch.rand(3), expected)

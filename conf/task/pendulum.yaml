@@ -5,10 +5,12 @@ _target_: gpreps.tasks.pendulum.PendulumTask
 lengths: [0.5, 0.5, 0.5, 0.5]     # m: four equal links
 masses: [25.0, 20.0, 15.0, 10.0]  # kg: heavier towards the base, like a standing body (sum 70)
 gravity: 9.81
-damping: 0.0                      # N m s/rad, viscous, per joint
+damping: 10.0                     # N m s/rad per joint (geared joints' viscous friction): the fastest open-loop
+                                  # mode grows 1.34x per control step, not 2.2x undamped, so a random controller
+                                  # stands 0.42 s (mean of 40), not 0.27 s, and its falls stay gentle enough to learn
+                                  # from (undamped, a GP fitted on them predicted balancing worse than "no change")
 # -- the episode --------------------------------------------------------------------------
-control_dt: 0.05                  # s, torque held per step (the fastest open-loop mode doubles in 0.03 s:
-                                  # discrete LQR at 0.05 s still has closed-loop poles at |z| <= 0.87)
+control_dt: 0.05                  # s, torque held per step
 substeps: 4                       # RK4 steps per control step
 duration: 3.0                     # s: 60 steps
 torque_limit: [600.0, 400.0, 250.0, 100.0]  # N m per joint (base first)

@@ -119,6 +119,10 @@ class PilcoModel:
             m = m + M
             S = S + Sd + sn2 + C + C.T
             S = 0.5 * (S + S.T)
+            if bool((S.diagonal() < 0).any()):  # the approximation broke down (a wild omega)
+                raise NonFiniteError(
+                    f"predicted state covariance has negative variances: {S.diagonal().tolist()}"
+                )
             means.append(m)
             covs.append(S)
         return torch.stack(means), torch.stack(covs)

@@ -12,6 +12,13 @@ trajectory ``l`` of sample ``j``; see docs/shapes.md). A trajectory whose predic
 non-finite is dropped from its sample's mean and counted (``dropped_trajectories``); a sample with
 no finite trajectory gets a non-finite R, which the Trainer drops from the update.
 
+Model quality: before refitting, each node of the previous fit predicts the node data of the
+real episodes that arrived since (held out: that model never saw them); ``model_<node>_error``
+in the update's info is the RMSE of its predictive mean, standardised per output dimension by
+the std of the node's targets (:func:`standardised_error`), so ~0 is a perfect model and ~1 one
+that knows no more than the targets' mean. GP direct reports ``model_reward_error`` likewise.
+The first update (and the first after a resume: the models are not checkpointed) has none.
+
 Symbols: M = ``num_samples``, L = ``num_trajectories``, C context dim, W omega dim.
 """
 
@@ -33,6 +40,27 @@ from gpreps.tasks.base import ModelBasedTask
 log = logging.getLogger(__name__)
 
 _DTYPES = {"float32": torch.float32, "float64": torch.float64}
+
+
+def standardised_error(
+    predicted: torch.Tensor,
+    target: torch.Tensor,
+    scale: torch.Tensor,
+    angle_dims=(),
+) -> float:
+    """sqrt(mean over rows and output dims of ((predicted - target) / scale)^2), ``(n, D)``
+    against ``(n, D)`` with ``scale (D,)``; the angle dims' differences wrapped to (-pi, pi];
+    dims whose scale is (numerically) zero, e.g. an output that is constant in the data, are
+    left out (nothing to standardise by); all of them zero: the plain RMSE."""
+    diff = (predicted - target).to(torch.float64)
+    if len(angle_dims):
+        idx = list(angle_dims)
+        diff[:, idx] = torch.remainder(diff[:, idx] + torch.pi, 2 * torch.pi) - torch.pi
+    scale = scale.to(torch.float64)
+    keep = scale > 1e-9 * (1.0 + target.abs().to(torch.float64).amax(0))
+    if not bool(keep.any()):
+        return float(diff.pow(2).mean().sqrt())
+    return float((diff[:, keep] / scale[keep]).pow(2).mean().sqrt())
 
 
 def _dtype(name: str) -> torch.dtype:
@@ -71,6 +99,14 @@ class GaussianContexts:
         return self.mean + z @ self.chol.T
 
 
+def _node_data(task, episodes) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    return task.training_data(
+        torch.stack([e.context for e in episodes]),
+        torch.stack([e.omega for e in episodes]),
+        stack_outcomes(episodes),
+    )
+
+
 class ModelRollouts(SampleSource):
     """GPREPS: artificial samples scored by trajectories sampled through the learned graph.
 
@@ -99,6 +135,7 @@ class ModelRollouts(SampleSource):
         self.context_model = context_model if context_model is not None else TaskContexts()
         self.dtype = _dtype(dtype)
         self.device = torch.device(device)
+        self._fitted_on: frozenset[int] | None = None  # episode indices of the last fit
 
     def check(self, task) -> None:
         if not isinstance(task, ModelBasedTask):
@@ -108,16 +145,47 @@ class ModelRollouts(SampleSource):
             )
         self.graph.check(task.model_nodes, f"task {type(task).__name__}'s rollout (model_nodes)")
 
+    def model_errors(self, task, episodes, data) -> dict[str, float]:
+        """``model_<node>_error`` of the graph as last fitted, on the node data of those
+        ``episodes`` it was not fitted on; ``data``: the node data of all ``episodes`` (the
+        targets' std per output dim). Empty before the first fit or without new episodes."""
+        if self._fitted_on is None:
+            return {}
+        new = [e for e in episodes if e.index not in self._fitted_on]
+        if not new:
+            return {}
+        held_out = _node_data(task, new)
+        graph = self.graph.to(dtype=torch.float64, device=torch.device("cpu"))
+        out = {}
+        with torch.no_grad():
+            for name, (X, Y) in held_out.items():
+                node = graph[name]
+                X, Y = X.to(torch.float64), Y.to(torch.float64)
+                finite = torch.isfinite(X).all(-1) & torch.isfinite(Y).all(-1)
+                X, Y = X[finite], Y[finite]
+                if X.shape[0] == 0:
+                    continue
+                mean, _ = node.predict(X)  # of Y itself, also for a delta node
+                # a delta node learns the change: standardise by the change's spread
+                Xa, Ya = (t.to(torch.float64) for t in data[name])
+                ok = torch.isfinite(Xa).all(-1) & torch.isfinite(Ya).all(-1)
+                Xa, Ya = Xa[ok], Ya[ok]
+                ref = Ya - node._base(Xa) if getattr(node, "delta", False) else Ya
+                scale = ref.std(0) if ref.shape[0] > 1 else torch.zeros(ref.shape[-1])
+                err = standardised_error(mean, Y, scale, getattr(node, "angle_dims", ()))
+                out[f"model_{name}_error"] = err
+        return out
+
     def draw(self, episodes, policy, task, generator) -> SampleSet:
         t0 = time.perf_counter()
-        self.graph.fit(
-            task.training_data(
-                torch.stack([e.context for e in episodes]),
-                torch.stack([e.omega for e in episodes]),
-                stack_outcomes(episodes),
-            )
-        )
-        t_fit = time.perf_counter() - t0
+        data = _node_data(task, episodes)
+        t_data = time.perf_counter() - t0
+        errors = self.model_errors(task, episodes, data)  # before the refit: held out
+        t1 = time.perf_counter()
+        self.graph.fit(data)
+        self._fitted_on = frozenset(e.index for e in episodes)
+        t0 = time.perf_counter()
+        t_fit = t_data + t0 - t1
         self.context_model.fit(torch.stack([e.context for e in episodes]), task)
         contexts = self.context_model.sample(self.M, generator)
         with torch.no_grad():
@@ -131,7 +199,8 @@ class ModelRollouts(SampleSource):
                 "samples": float(self.M),
                 "dropped_trajectories": float(dropped),
                 "fit_s": t_fit,
-                "rollout_s": time.perf_counter() - t0 - t_fit,
+                "rollout_s": time.perf_counter() - t0,
+                **errors,
             },
         )
 
@@ -178,6 +247,8 @@ class GPDirect(SampleSource):
         self.M = int(num_samples)
         self.gp_factory = gp_factory(gp, "reward")  # builds one GP: bad options fail now
         self.context_model = context_model if context_model is not None else TaskContexts()
+        self._gp = None  # the last fit, and the episode indices it saw
+        self._fitted_on: frozenset[int] = frozenset()
 
     def draw(self, episodes, policy, task, generator) -> SampleSet:
         X = torch.cat(
@@ -185,10 +256,18 @@ class GPDirect(SampleSource):
             -1,
         ).to(torch.float64)
         y = torch.tensor([[e.reward] for e in episodes], dtype=torch.float64)
+        info = {"samples": float(self.M)}
+        new = torch.tensor([e.index not in self._fitted_on for e in episodes], dtype=torch.bool)
+        if self._gp is not None and bool(new.any()):  # held out: the last fit never saw them
+            with torch.no_grad():
+                pred, _ = self._gp.predict(X[new])
+            scale = y.std(0) if y.shape[0] > 1 else torch.zeros(1)
+            info["model_reward_error"] = standardised_error(pred, y[new], scale)
         gp = self.gp_factory(name="reward").fit(X, y)
+        self._gp, self._fitted_on = gp, frozenset(e.index for e in episodes)
         self.context_model.fit(X[:, : task.context_dim], task)
         contexts = self.context_model.sample(self.M, generator)
         with torch.no_grad():
             omegas = policy.sample(contexts, generator).to(torch.float64)
             mean, _ = gp.predict(torch.cat([contexts, omegas], -1))
-        return SampleSet(contexts, omegas, mean[:, 0], info={"samples": float(self.M)})
+        return SampleSet(contexts, omegas, mean[:, 0], info=info)

@@ -131,6 +131,18 @@ class CannonTask(ModelBasedTask):
             path.append(b)
         return {"ball": torch.stack(path, -2)}
 
+    def figure(self, policy, targets: int = 5):
+        """The policy mean's ball paths (noise-free launch) for ``targets`` evaluation
+        contexts spread over the grid, with the targets marked."""
+        from gpreps.plots import cannon_figure
+
+        grid = self.eval_contexts()
+        idx = torch.linspace(0, grid.shape[0] - 1, min(int(targets), grid.shape[0]))
+        contexts = grid[idx.round().long().unique()]
+        with torch.no_grad():
+            omegas = policy.mean(contexts).to(torch.float64)
+        return cannon_figure(self, self.flight(self.launch_state(omegas)), contexts)
+
     @staticmethod
     def aim(distance: float, height: float, speed: float) -> float:
         """Launch angle hitting (distance, height) at ``speed`` (low solution), for tests."""

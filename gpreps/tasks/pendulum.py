@@ -57,7 +57,7 @@ class PendulumTask(ModelBasedTask):
         lengths: Sequence[float] = (0.5, 0.5, 0.5, 0.5),
         masses: Sequence[float] = (25.0, 20.0, 15.0, 10.0),
         gravity: float = 9.81,
-        damping: float = 0.0,
+        damping: float = 10.0,
         control_dt: float = 0.05,
         substeps: int = 4,
         duration: float = 3.0,

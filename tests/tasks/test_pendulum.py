@@ -3,7 +3,7 @@
 The reference controller is an independent one: discrete-time LQR (scipy's Riccati solver) on
 the linearisation of the task's own step map at upright, taken by autograd. The task's reward
 limits are meaningful only if LQR balances with a reward well above -1.5, a controller with
-gains a little too small (0.8 LQR) lands between -1.5 and -100, and the random initial policy
+gains a little too small (0.6 LQR) lands between -1.5 and -100, and the random initial policy
 falls (below -100).
 """
 
@@ -58,8 +58,8 @@ def test_the_reward_limits_separate_good_poor_and_falling(task):
     K = lqr_omega(task)
     out, r = rollout(task, K)
     assert out["fell"].sum() == 0 and r.mean() > -1.0  # LQR: -0.38
-    out, r = rollout(task, 0.8 * K)
-    assert out["fell"].sum() == 0 and -100 < r.mean() < -1.5  # too soft: -2.8
+    out, r = rollout(task, 0.6 * K)
+    assert out["fell"].sum() == 0 and -100 < r.mean() < -1.5  # too soft: -2.9
     c = torch.zeros(20, 0, dtype=DT)
     pol = task.initial_policy()
     omegas = pol.sample(c, torch.Generator().manual_seed(0))
