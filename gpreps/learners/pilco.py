@@ -216,8 +216,8 @@ class PILCO:
             theta = start + scale * z
             try:
                 cost = model.expected_cost(theta)
-            except NonFiniteError:  # a line-search step into a diverging prediction
-                cost = None
+            except (NonFiniteError, torch.linalg.LinAlgError):  # a step into a diverging
+                cost = None  # prediction (the state covariance lost positive definiteness)
             if cost is None or not bool(torch.isfinite(cost)):
                 z.grad = torch.zeros_like(z)
                 return torch.tensor(float("inf"), dtype=torch.float64)
@@ -227,8 +227,19 @@ class PILCO:
             return cost.detach()
 
         with torch.no_grad():
-            initial_cost = float(model.expected_cost(start))
+            try:
+                initial_cost = float(model.expected_cost(start))
+            except (NonFiniteError, torch.linalg.LinAlgError):
+                initial_cost = float("inf")
         opt.step(closure)
+        if best["cost"] == float("inf") and bool(start.abs().sum() > 0):
+            # the current controller's prediction already diverges: start over from zero gains
+            start = torch.zeros_like(start)
+            z.data.zero_()
+            opt = torch.optim.LBFGS(
+                [z], max_iter=self.iterations, line_search_fn="strong_wolfe", history_size=20
+            )
+            opt.step(closure)
         new = best["theta"]
         step = float((new - start).norm())
         if step > self.max_gain_step:
