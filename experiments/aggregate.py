@@ -18,6 +18,9 @@ written only on purpose). A job whose overrides set ``algorithm.learner.covarian
 ``<algorithm>[<covariance>]``. ``--error-keys``: the per-seed thresholds for these error columns
 (e.g. ``eval_error_near eval_error_far``, throwing's target regions).
 
+``--at-least KEY=VALUE``: per seed, the first episode where an eval column reaches a level
+(e.g. ``eval_hit_rate=0.8``: hockey's "hits reliably").
+
 ``--at``: the mean +- std eval reward, eval error and fall rate at these episodes (the last
 evaluation at or before each); ``--no-falls``: a threshold counts only where the eval fall rate
 is 0 too (per seed: the first episode where that seed's own evaluation meets it; median and how
@@ -133,6 +136,13 @@ def main(argv: list[str] | None = None) -> None:
         default=["eval_error"],
         help="error columns for the per-seed thresholds (e.g. eval_error_near eval_error_far)",
     )
+    p.add_argument(
+        "--at-least",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="per seed, episodes until an eval column reaches a level (e.g. eval_hit_rate=0.8)",
+    )
     a = p.parse_args(argv)
     if a.out is None:
         a.out = a.sweep[0]
@@ -170,8 +180,9 @@ def main(argv: list[str] | None = None) -> None:
     import matplotlib.pyplot as plt
 
     keys = ["eval_reward", "eval_error"]
-    if any("eval_fell_rate" in r for seeds in runs.values() for rows in seeds for r in rows):
-        keys.append("eval_fell_rate")
+    for rate in ("eval_fell_rate", "eval_hit_rate"):
+        if any(rate in r for seeds in runs.values() for rows in seeds for r in rows):
+            keys.append(rate)
     fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4))
     for algo, seeds in sorted(runs.items()):
         for ax, key in zip(axes, keys):
@@ -189,8 +200,8 @@ def main(argv: list[str] | None = None) -> None:
     if best is not None:
         for ax, key in zip(axes, ("reward", "error")):
             ax.axhline(best[key], color="k", ls="--", lw=1, label="best achievable (oracle)")
-    if len(axes) > 2:
-        axes[2].set_ylim(-0.05, 1.05)
+    for ax in axes[2:]:
+        ax.set_ylim(-0.05, 1.05)
     axes[0].set_yscale("symlog", linthresh=1.0)
     axes[0].legend(fontsize=8)
     axes[1].set_yscale("log")
@@ -255,6 +266,23 @@ def main(argv: list[str] | None = None) -> None:
                         parts.append(f"{t} m: never (0/{len(seeds)})")
                 fm, fs = mean_std([r[-1].get(key, float("nan")) for r in seeds if r])
                 print(f"  {algo}: " + "; ".join(parts) + f"; final {fm:.3f} +- {fs:.3f}")
+    for spec in a.at_least:
+        key, _, level = spec.partition("=")
+        level = float(level)
+        print()
+        print(f"Per seed, real episodes until {key} >= {level:g} (median [min, max], seeds):")
+        for algo, seeds in sorted(runs.items()):
+            reach = [
+                next((r["episode"] for r in rows if r.get(key, -math.inf) >= level), math.nan)
+                for rows in seeds
+            ]
+            got = sorted(x for x in reach if not math.isnan(x))
+            text = (
+                f"{median(got):.0f} [{got[0]:.0f}, {got[-1]:.0f}] ({len(got)}/{len(seeds)})"
+                if got
+                else f"never (0/{len(seeds)})"
+            )
+            print(f"  {algo}: {text}")
     print()
     print("Wall time (this machine): median seconds per policy update, median minutes per run")
     for algo, jobs in sorted(timing.items()):
