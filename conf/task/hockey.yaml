@@ -75,6 +75,9 @@ hit_tolerance: 0.001              # m beyond 2 puck_radius that still counts as 
 model_stride: 5                   # control steps per step of the slide model (50 ms)
 strike_distance: 0.2              # m: the strike node predicts the shooter's state after this travel
 strike_min_speed: 0.05            # m/s: a predicted strike slower than this is no strike
+contact_margin: 0.0               # s around a puck-puck contact whose velocities the models skip: the
+                                  # collision node reads them this far before / after and extrapolates
+                                  # (linear: Coulomb friction), the slide node leaves those pairs out
 
 # -- the tracked observation (the real-robot pipeline, gpreps/sim/tracking.py) ---------------
 # enabled: the outcome's shooter/target are what a `rate` Hz camera sees (Gaussian noise of std

@@ -5,3 +5,7 @@ defaults:
   - _self_
 context_high: [2.5, 1.5, 0.6]
 tracking: {enabled: true, rate: 30.0, noise: 0.005, cutoff: 5.0, order: 2}
+# the zero-phase 5 Hz filter spreads a contact's velocity jump over ~0.1 s each side (and the 30 Hz
+# samples add 33 ms): without this margin the collision node learned the blurred velocities, and
+# the models predicted 0.13 m of travel where the target went 0.97 m (30 episodes, seed 0)
+contact_margin: 0.2

@@ -187,6 +187,7 @@ class HockeyTask(ModelBasedTask):
         model_stride: int = 5,
         strike_distance: float = 0.2,
         strike_min_speed: float = 0.05,
+        contact_margin: float = 0.0,
         # the tracked observation (the real-robot pipeline)
         tracking: Mapping = _TRACKING,
     ) -> None:
@@ -318,6 +319,11 @@ class HockeyTask(ModelBasedTask):
         self.model_stride = int(model_stride)
         self.strike_distance = float(strike_distance)
         self.strike_min_speed = float(strike_min_speed)
+        if not (float(contact_margin) >= 0 and math.isfinite(float(contact_margin))):
+            raise ConfigError(f"contact_margin={contact_margin!r} must be a finite number >= 0 (s)")
+        #: samples around a puck-puck contact whose velocities the models do not learn from
+        #: (tracked pucks: the smoothing filter spreads the contact's velocity jump over them)
+        self.contact_margin_steps = int(round(float(contact_margin) / self.control_dt))
         if not self.strike_distance > 0:
             raise ConfigError(f"strike_distance={strike_distance!r} must be > 0 (m)")
         tr = dict(_TRACKING)
@@ -767,6 +773,24 @@ class HockeyTask(ModelBasedTask):
             return x.gather(-2, i[:, None, None].expand(-1, 1, 4))[:, 0]
 
         s0, g0, s1, g1 = at(shooter, k), at(target, k), at(shooter, after), at(target, after)
+        M = self.contact_margin_steps
+        if M:  # tracked pucks: the filter blurs velocities around the contact; read them M
+            # samples before / after it and extrapolate linearly (Coulomb friction decelerates
+            # a free puck uniformly) back to the contact
+            last = torch.full_like(after, T)
+
+            def vel(x, i):
+                return at(x, i.clamp(0, T))[:, 2:]
+
+            for x, i, sign, out in ((shooter, k, -1, s0), (target, k, -1, g0)):
+                a, b = vel(x, i + sign * M), vel(x, i + sign * 2 * M)
+                out[:, 2:] = a + (a - b)
+            for x, out in ((shooter, s1), (target, g1)):
+                a, b = (
+                    vel(x, torch.minimum(after + M, last)),
+                    vel(x, torch.minimum(after + 2 * M, last)),
+                )
+                out[:, 2:] = a - (b - a)
         p, v = s0[:, :2] - g0[:, :2], s0[:, 2:] - g0[:, 2:]
         t, _ = self._touch(p, v, self.control_dt)
         touch = p + t[:, None] * v
@@ -806,6 +830,14 @@ class HockeyTask(ModelBasedTask):
             m = self.model_stride
             T = shooter.shape[-2] - 1
             contact = outcome["contact"].amax(-1) > 0  # (N, T) any contact in interval k
+            M = self.contact_margin_steps
+            if M:  # tracked: the filter spreads a contact over the samples around it
+                contact = (
+                    torch.nn.functional.max_pool1d(
+                        contact[:, None].float(), 2 * M + 1, stride=1, padding=M
+                    )[:, 0]
+                    > 0
+                )
             # cum[k] = contact intervals before k: a pair (i, i+m) is free if none in [i, i+m)
             cum = torch.cat(
                 [torch.zeros_like(contact[:, :1], dtype=torch.long), contact.long().cumsum(-1)],
@@ -818,7 +850,14 @@ class HockeyTask(ModelBasedTask):
             X, Y = [], []
             for puck, start in (
                 (shooter, torch.where(s_idx >= 0, s_idx, torch.full_like(s_idx, T + 1))),
-                (target, torch.where(ev["hit"], ev["after"], torch.full_like(s_idx, T + 1))),
+                (
+                    target,
+                    torch.where(
+                        ev["hit"],
+                        ev["after"] + self.contact_margin_steps,
+                        torch.full_like(s_idx, T + 1),
+                    ),
+                ),
             ):
                 on_grid = (i[None] >= start[:, None]) & ((i[None] - start[:, None]) % m == 0)
                 keep = free & on_grid

@@ -364,6 +364,30 @@ def test_tracked_task_observes_the_pucks_and_scores_the_true_travel():
         t.scene.close()
 
 
+def test_tracked_collision_data_match_the_true_contact_with_the_margin():
+    """Tracked pucks: the filter blurs the velocity jump of a contact; read 0.2 s away and
+    extrapolated (``contact_margin``), the collision node's data match those of the true pucks
+    (mean error per component 0.06-0.12 m/s measured, asserted < 0.15), where read at the
+    contact they miss by 0.5-1.0 m/s (asserted > 0.4)."""
+    t = HockeyTask(context_high=(2.5, 1.5, 0.6), tracking={"enabled": True}, contact_margin=0.2)
+    try:
+        ctx = t.eval_contexts()
+        out = t.simulate(ctx, t.initial_policy().mean(ctx), torch.Generator().manual_seed(0))
+        true = {**out, "shooter": out["shooter_true"], "target": out["target_true"]}
+        ref = t.collision_events(true)
+        got = t.collision_events(out)
+        t.contact_margin_steps = 0
+        blurred = t.collision_events(out)
+        hit = ref["hit"] & got["hit"] & blurred["hit"]
+        assert int(hit.sum()) >= 5
+        for name in ("X", "Y"):
+            err = (got[name][hit] - ref[name][hit]).abs().mean(0).max()
+            assert float(err) < 0.15, (name, err)
+        assert float((blurred["Y"][hit] - ref["Y"][hit]).abs().mean(0).max()) > 0.4
+    finally:
+        t.scene.close()
+
+
 @pytest.mark.slow
 def test_tracked_task_contract():
     t = HockeyTask(context_high=(2.5, 1.5, 0.6), tracking={"enabled": True})
