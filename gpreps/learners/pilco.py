@@ -13,7 +13,8 @@ parts, wired like every algorithm (``conf/algorithm/pilco.yaml``):
 ``PILCO`` (the learner)
     predicts the state distribution over the task's horizon by moment matching, from the start
     Gaussian ``N(start_mean, start_cov)``, and minimises the expected cost
-    ``J(omega) = sum_{t=1..T} E[x_t^T Q x_t]`` over the controller's parameters with L-BFGS
+    ``J(omega) = sum_{t=1..T} E[c(x_t)]`` (``c`` saturating at the task's ``fall_cost``, or
+    ``x^T Q x``) over the controller's parameters with L-BFGS
     (the gradient by autograd through the moment matching). One step of the prediction:
 
     .. math::
@@ -46,7 +47,12 @@ import torch
 from gpreps.data import stack_outcomes
 from gpreps.errors import ConfigError, NonFiniteError, check_positive
 from gpreps.interfaces import SampleSet, SampleSource
-from gpreps.models.moment_matching import SEGP, expected_quadratic_cost, gaussian_sin
+from gpreps.models.moment_matching import (
+    SEGP,
+    expected_quadratic_cost,
+    expected_saturating_cost,
+    gaussian_sin,
+)
 from gpreps.policies.upper import LinearGaussianPolicy
 
 log = logging.getLogger(__name__)
@@ -62,6 +68,7 @@ TASK_ATTRIBUTES = (
     "gains",
     "saturation",
     "torque_limit",
+    "fall_cost",
 )
 
 
@@ -127,10 +134,15 @@ class PilcoModel:
             covs.append(S)
         return torch.stack(means), torch.stack(covs)
 
-    def expected_cost(self, omega: torch.Tensor) -> torch.Tensor:
-        """``J(omega) = sum_{t=1..T} E[x_t^T Q x_t]`` (a scalar, differentiable in omega)."""
+    def expected_cost(self, omega: torch.Tensor, cost: str = "quadratic") -> torch.Tensor:
+        """``J(omega) = sum_{t=1..T} E[c(x_t)]`` (a scalar, differentiable in omega):
+        ``quadratic`` ``c = x^T Q x``; ``saturating`` ``c = fall_cost (1 - exp(-x^T Q x /
+        fall_cost))``, the task's cost near upright and its fall cost far away."""
         means, covs = self.predict(omega)
-        return expected_quadratic_cost(means[1:], covs[1:], self.task.Q.to(means)).sum()
+        Q = self.task.Q.to(means)
+        if cost == "saturating":
+            return expected_saturating_cost(means[1:], covs[1:], Q, self.task.fall_cost).sum()
+        return expected_quadratic_cost(means[1:], covs[1:], Q).sum()
 
 
 class PilcoDynamics(SampleSource):
@@ -167,14 +179,27 @@ class PILCO:
 
     Args:
         iterations: L-BFGS iterations per update.
+        cost: what the prediction is scored with: ``saturating`` (default; PILCO's saturating
+            cost with the task's ``fall_cost`` as its ceiling: the quadratic cost alone made a
+            spread of 0.4 rad cost 0.2 per step, so PILCO settled for controllers under which
+            most start states fall) or ``quadratic`` (the task's ``x^T Q x``).
         exploration_std: the policy's std after an update (PILCO's controller is deterministic).
         max_gain_step: an update moves omega by at most this (L2 norm, in omega units): a guard
             against a step into a region the model has never seen.
     """
 
     def __init__(
-        self, iterations: int = 50, exploration_std: float = 1e-3, max_gain_step: float = 1e4
+        self,
+        iterations: int = 50,
+        exploration_std: float = 1e-3,
+        max_gain_step: float = 1e4,
+        cost: str = "saturating",
     ) -> None:
+        if cost not in ("saturating", "quadratic"):
+            raise ConfigError(
+                f"algorithm.learner.cost={cost!r} is unknown: use 'saturating' or 'quadratic'"
+            )
+        self.cost = cost
         check_positive("algorithm.learner.iterations", iterations)
         check_positive("algorithm.learner.exploration_std", exploration_std)
         check_positive("algorithm.learner.max_gain_step", max_gain_step)
@@ -215,7 +240,7 @@ class PILCO:
             evaluations[0] += 1
             theta = start + scale * z
             try:
-                cost = model.expected_cost(theta)
+                cost = model.expected_cost(theta, self.cost)
             except (NonFiniteError, torch.linalg.LinAlgError):  # a step into a diverging
                 cost = None  # prediction (the state covariance lost positive definiteness)
             if cost is None or not bool(torch.isfinite(cost)):
@@ -228,7 +253,7 @@ class PILCO:
 
         with torch.no_grad():
             try:
-                initial_cost = float(model.expected_cost(start))
+                initial_cost = float(model.expected_cost(start, self.cost))
             except (NonFiniteError, torch.linalg.LinAlgError):
                 initial_cost = float("inf")
         opt.step(closure)

@@ -618,3 +618,38 @@ def expected_quadratic_cost(m: Tensor, S: Tensor, Q: Tensor) -> Tensor:
     check_finite("Q", Q)
     Qm = (Q @ m.unsqueeze(-1)).squeeze(-1)
     return (m * Qm).sum(-1) + (Q * S.transpose(-1, -2)).sum((-2, -1))
+
+
+def expected_saturating_cost(m: Tensor, S: Tensor, Q: Tensor, ceiling: float) -> Tensor:
+    """``E[c(x)]`` of the saturating cost ``c(x) = ceiling (1 - exp(-x^T Q x / ceiling))``
+    (``~ x^T Q x`` near 0, ``ceiling`` far away: PILCO's saturating cost, Deisenroth 2010) for
+    ``x ~ N(m, S)``. With ``W = 2 Q / ceiling``:
+
+    .. math::
+
+        E[\\exp(-\\tfrac12 x^T W x)] = |I + S W|^{-1/2}
+            \\exp(-\\tfrac12 m^T W (I + S W)^{-1} m).
+
+    ``m (B..., D)``, ``S (B..., D, D)``, ``Q (D, D)`` (symmetric PSD) -> ``(B...,)``.
+    """
+    dev = m.device if isinstance(m, Tensor) else None
+    m = _as64("m", m, dev)
+    S = _as64("S", S, m.device)
+    m, S = _check_gaussian(m, S)
+    D = m.shape[-1]
+    Q = _as64("Q", Q, m.device)
+    if tuple(Q.shape) != (D, D):
+        raise ShapeError(f"Q has shape {tuple(Q.shape)}, expected ({D}, {D})")
+    check_finite("Q", Q)
+    if not float(ceiling) > 0:
+        raise ConfigError(f"ceiling={ceiling!r} must be > 0")
+    # W = R^T R (Q PSD: R from its eigendecomposition); |I + S W| = |I + R S R^T|, and
+    # m^T W (I + S W)^-1 m = (R m)^T (I + R S R^T)^-1 (R m): symmetric, positive definite
+    lam, U = torch.linalg.eigh(0.5 * (Q + Q.T) * (2.0 / float(ceiling)))
+    R = (U * lam.clamp_min(0.0).sqrt()).T  # (D, D)
+    B = torch.eye(D, dtype=DTYPE, device=m.device) + R @ S @ R.T
+    L = torch.linalg.cholesky(B)
+    z = torch.cholesky_solve((m @ R.T).unsqueeze(-1), L).squeeze(-1)
+    quad = ((m @ R.T) * z).sum(-1)
+    expected = torch.exp(-0.5 * _chol_logdet(L) - 0.5 * quad)
+    return float(ceiling) * (1.0 - expected)

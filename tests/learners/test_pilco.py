@@ -73,13 +73,14 @@ def test_one_step_prediction_equals_monte_carlo_through_the_same_gp(fitted, monk
     assert ((mc_cov - covs[1]).abs() / se_cov).max() < 5
 
 
-def test_expected_cost_gradient_equals_finite_differences():
+@pytest.mark.parametrize("cost", ["quadratic", "saturating"])
+def test_expected_cost_gradient_equals_finite_differences(cost):
     task = short_task(saturation="sin")  # damping 10 as in the YAML
     src = PilcoDynamics(max_points=40, iterations=20)
     model = src.draw(episodes(task), task.initial_policy(), task, None).model
     g = torch.Generator().manual_seed(2)
     omega = (3.0 * torch.randn(task.omega_dim, generator=g, dtype=DT)).requires_grad_(True)
-    J = model.expected_cost(omega)
+    J = model.expected_cost(omega, cost)
     (grad,) = torch.autograd.grad(J, omega)
     # the prediction's round-off (~1e-7 of J: K + sn2 I is ill-conditioned at the noise floor)
     # dominates central differences below h ~ 1e-2
@@ -88,7 +89,9 @@ def test_expected_cost_gradient_equals_finite_differences():
         e = torch.zeros_like(omega)
         e[i] = h
         with torch.no_grad():
-            fd = (model.expected_cost(omega + e) - model.expected_cost(omega - e)) / (2 * h)
+            fd = (model.expected_cost(omega + e, cost) - model.expected_cost(omega - e, cost)) / (
+                2 * h
+            )
         # relative to the gradient's scale: entries near 0 are limited by the round-off
         assert abs(float(fd) - float(grad[i])) <= 1e-3 * float(grad.abs().max()), i
 
@@ -100,7 +103,10 @@ def test_update_lowers_the_predicted_cost_and_makes_the_controller_deterministic
     stats = pilco.update(policy, None, None, None, model=model)
     assert stats["predicted_cost"] < stats["predicted_cost_before"]
     torch.testing.assert_close(
-        float(model.expected_cost(policy.a.to(DT))), stats["predicted_cost"], rtol=1e-9, atol=0
+        float(model.expected_cost(policy.a.to(DT), pilco.cost)),
+        stats["predicted_cost"],
+        rtol=1e-9,
+        atol=0,
     )
     torch.testing.assert_close(policy.Sigma, 1e-6 * torch.eye(task.omega_dim, dtype=DT))
     with pytest.raises(ConfigError, match="PilcoDynamics"):

@@ -385,3 +385,24 @@ def test_gaussian_sin_stays_finite_for_huge_variances():
     torch.testing.assert_close(cov, torch.diag(torch.tensor([2.0, 4.5], dtype=torch.float64)))
     (cov.sum() + mean.sum() + C.sum()).backward()
     assert bool(torch.isfinite(m.grad).all()) and bool(torch.isfinite(S.grad).all())
+
+
+def test_expected_saturating_cost_equals_monte_carlo_and_the_quadratic_near_zero():
+    from gpreps.models.moment_matching import expected_saturating_cost
+
+    g = torch.Generator().manual_seed(50)
+    D = 4
+    G = torch.randn(D, D, generator=g, dtype=DT)
+    Q = G @ G.T / D + torch.diag(torch.tensor([1.0, 0.0, 0.5, 0.1], dtype=DT))
+    for scale in (0.05, 0.5, 2.0):
+        m = scale * torch.randn(D, generator=g, dtype=DT)
+        H = scale * torch.randn(D, D, generator=g, dtype=DT)
+        S = H @ H.T + 1e-3 * torch.eye(D, dtype=DT)
+        x = torch.distributions.MultivariateNormal(m, S).sample((200_000,))
+        c = 10.0 * (1 - torch.exp(-((x @ Q) * x).sum(-1) / 10.0))
+        got = expected_saturating_cost(m, S, Q, 10.0)
+        assert abs(float(got) - float(c.mean())) < 5 * float(c.std()) / 200_000**0.5
+    tiny = 1e-3 * torch.ones(D, dtype=DT)
+    quad = expected_quadratic_cost(tiny, 1e-8 * torch.eye(D, dtype=DT), Q)
+    sat = expected_saturating_cost(tiny, 1e-8 * torch.eye(D, dtype=DT), Q, 10.0)
+    torch.testing.assert_close(sat, quad, rtol=1e-5, atol=0)
