@@ -9,6 +9,7 @@ source:
   _target_: gpreps.learners.pilco.PilcoDynamics
   max_points: 100          # most recent transitions in the GP (subset of data: O(E^2 N^2) per step)
   iterations: 100          # L-BFGS iterations of the evidence
+  subset: recent           # which transitions when there are more: recent | random (uniform over all)
 initial_episodes: 15       # ~6 s of random experience: a random controller falls within 0.42 s (mean of 40)
 episodes_per_update: 1
 max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

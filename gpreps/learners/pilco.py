@@ -148,10 +148,12 @@ class PilcoModel:
 class PilcoDynamics(SampleSource):
     """Fits PILCO's dynamics GP to the ``max_points`` most recent transitions (see module)."""
 
-    def __init__(self, max_points: int = 200, iterations: int = 100) -> None:
+    def __init__(self, max_points: int = 200, iterations: int = 100, subset: str = "recent"):
         check_positive("algorithm.source.max_points", max_points)
         check_positive("algorithm.source.iterations", iterations)
-        self.max_points, self.iterations = int(max_points), int(iterations)
+        if subset not in ("recent", "random"):
+            raise ConfigError(f"algorithm.source.subset={subset!r}: use 'recent' or 'random'")
+        self.max_points, self.iterations, self.subset = int(max_points), int(iterations), subset
 
     def check(self, task) -> None:
         check_task(task)
@@ -162,7 +164,14 @@ class PilcoDynamics(SampleSource):
         contexts = torch.stack([e.context for e in episodes])
         omegas = torch.stack([e.omega for e in episodes])
         X, Y = task.node_data("dynamics", contexts, omegas, outcome)
-        X, Y = X[-self.max_points :].to(torch.float64), Y[-self.max_points :].to(torch.float64)
+        if X.shape[0] > self.max_points:
+            if self.subset == "random":  # a uniform subset of every transition so far
+                keep = torch.randperm(X.shape[0], generator=generator)[: self.max_points]
+                keep = keep.sort().values
+            else:  # the most recent
+                keep = torch.arange(X.shape[0] - self.max_points, X.shape[0])
+            X, Y = X[keep], Y[keep]
+        X, Y = X.to(torch.float64), Y.to(torch.float64)
         gp = SEGP.fit(X, Y - X[:, : task.state_dim], iterations=self.iterations)
         W = task.omega_dim
         return SampleSet(
