@@ -7,9 +7,10 @@ learner:
   exploration_std: 0.001   # the controller is deterministic after the first update
 source:
   _target_: gpreps.learners.pilco.PilcoDynamics
-  max_points: 100          # most recent transitions in the GP (subset of data: O(E^2 N^2) per step)
+  max_points: 100          # transitions in the GP at most (subset of data: O(E^2 N^2) per step)
   iterations: 100          # L-BFGS iterations of the evidence
-  subset: recent           # which transitions when there are more: recent | random (uniform over all)
+  subset: random           # which transitions when there are more: random (uniform over all) | recent
+                           # (recent: the random-policy data fell out of the GP and PILCO oscillated)
 initial_episodes: 15       # ~6 s of random experience: a random controller falls within 0.42 s (mean of 40)
 episodes_per_update: 1
 max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

@@ -6,8 +6,9 @@ parts, wired like every algorithm (``conf/algorithm/pilco.yaml``):
 ``PilcoDynamics`` (the sample source)
     fits an exact GP with SE-ARD kernels (:class:`gpreps.models.moment_matching.SEGP`) to the
     task's ``dynamics`` node data, ``(x_t, u_t) -> x_{t+1} - x_t``, at most ``max_points`` of
-    them (the most recent: a subset-of-data GP, since the moment matching costs ``O(E^2 N^2)``
-    per step). It hands the fitted model to the learner as ``SampleSet.model``; it draws no
+    them (a subset-of-data GP, since the moment matching costs ``O(E^2 N^2)`` per step: a
+    uniform random subset of all transitions by default; the most recent ones let the random
+    policy's data drop out and PILCO oscillated between balancing and falling). It hands the fitted model to the learner as ``SampleSet.model``; it draws no
     ``(s, omega, R)`` samples.
 
 ``PILCO`` (the learner)
@@ -148,7 +149,7 @@ class PilcoModel:
 class PilcoDynamics(SampleSource):
     """Fits PILCO's dynamics GP to the ``max_points`` most recent transitions (see module)."""
 
-    def __init__(self, max_points: int = 200, iterations: int = 100, subset: str = "recent"):
+    def __init__(self, max_points: int = 200, iterations: int = 100, subset: str = "random"):
         check_positive("algorithm.source.max_points", max_points)
         check_positive("algorithm.source.iterations", iterations)
         if subset not in ("recent", "random"):
