@@ -8,8 +8,8 @@ parts, wired like every algorithm (``conf/algorithm/pilco.yaml``):
     task's ``dynamics`` node data, ``(x_t, u_t) -> x_{t+1} - x_t``, at most ``max_points`` of
     them (a subset-of-data GP, since the moment matching costs ``O(E^2 N^2)`` per step: a
     uniform random subset of all transitions by default; the most recent ones let the random
-    policy's data drop out and PILCO oscillated between balancing and falling). It hands the fitted model to the learner as ``SampleSet.model``; it draws no
-    ``(s, omega, R)`` samples.
+    policy's data drop out and PILCO oscillated between balancing and falling). It hands the
+    fitted model to the learner as ``SampleSet.model``; it draws no ``(s, omega, R)`` samples.
 
 ``PILCO`` (the learner)
     predicts the state distribution over the task's horizon by moment matching, from the start
