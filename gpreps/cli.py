@@ -30,7 +30,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from gpreps.data import atomic_write
 from gpreps.errors import ConfigError, GPREPSError, ShapeError, check_positive
-from gpreps.loggers import flatten_config
+from gpreps.loggers import flatten, flatten_config
 from gpreps.trainer import Trainer, derive_generator, load_policy
 
 log = logging.getLogger(__name__)
@@ -252,22 +252,10 @@ SAFE_TO_CHANGE = (
 _MISSING = object()
 
 
-def _flatten(d, prefix: str = "") -> dict:
-    """Nested dicts to ``{"a.b.c": value}`` (lists and scalars are values)."""
-    out = {}
-    for k, v in d.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, dict) and v:
-            out.update(_flatten(v, key + "."))
-        else:
-            out[key] = v
-    return out
-
-
 def config_differences(old: dict, new: dict) -> tuple[dict, dict]:
     """``(refused, allowed)``: ``{key: (old, new)}`` of the keys whose value differs between two
     resolved configs, split by :data:`SAFE_TO_CHANGE`."""
-    fo, fn = _flatten(old), _flatten(new)
+    fo, fn = flatten(old), flatten(new)
     refused, allowed = {}, {}
     for k in sorted(set(fo) | set(fn)):
         a, b = fo.get(k, _MISSING), fn.get(k, _MISSING)

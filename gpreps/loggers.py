@@ -22,6 +22,7 @@ __all__ = [
     "Logger",
     "NullLogger",
     "TensorBoardLogger",
+    "flatten",
     "flatten_config",
     "scalar_group",
     "scalar_tag",
@@ -57,11 +58,24 @@ def scalar_tag(key: str) -> str:
     return key if "/" in key else f"{scalar_group(key)}/{key}"
 
 
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mappings to ``{"a.b.c": value}``: lists, scalars and empty mappings are values
+    (as they are; the resume guard compares these)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping) and v:
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
 def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Scalar]:
     """Nested mappings flattened to dotted keys (``algorithm.learner.epsilon``), scalars only:
     bool, int, float and str are kept, lists (and anything else) become their ``str``, None
-    values are left out (TensorBoard's HParams plugin has no null). An OmegaConf config is
-    resolved first."""
+    values (and empty mappings) are left out (TensorBoard's HParams plugin has no null). An
+    OmegaConf config is resolved first."""
     try:
         from omegaconf import DictConfig, OmegaConf
 
@@ -70,13 +84,10 @@ def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Scalar
     except ImportError:  # pragma: no cover - omegaconf comes with hydra
         pass
     out: dict[str, Scalar] = {}
-    for k, v in cfg.items():
-        key = f"{prefix}{k}"
-        if isinstance(v, Mapping):
-            out.update(flatten_config(v, key + "."))
-        elif v is None:
+    for key, v in flatten(cfg, prefix).items():
+        if v is None or isinstance(v, Mapping):
             continue
-        elif isinstance(v, (bool, int, float, str)):
+        if isinstance(v, (bool, int, float, str)):
             out[key] = v
         elif isinstance(v, (list, tuple)):
             out[key] = str(list(v))

@@ -53,6 +53,7 @@ from gpreps.models.moment_matching import (
     expected_quadratic_cost,
     expected_saturating_cost,
     gaussian_sin,
+    linear_gaussian,
 )
 from gpreps.policies.upper import LinearGaussianPolicy
 
@@ -112,16 +113,14 @@ class PilcoModel:
         m, S = task.start_mean.to(torch.float64), task.start_cov.to(torch.float64)
         means, covs = [m], [S]
         for _ in range(task.steps if steps is None else steps):
-            mv, Sv = K @ m + k, K @ S @ K.T
-            Cxv = S @ K.T  # Cov[x, v] (D, U)
+            mj, Sj = linear_gaussian(m, S, K, k)  # the joint of (x, v = K x + k)
             if task.saturation == "sin":
+                mv, Sv, Cxv = mj[D:], Sj[D:, D:], Sj[:D, D:]
                 mu, Su, C = gaussian_sin(mv / u_max, Sv / torch.outer(u_max, u_max), u_max)
                 # Cov[x, u] = Cov[x, v / u_max] C, C = (S_v')^-1 Cov[v', u]
                 Cxu = (Cxv / u_max) @ C
-            else:
-                mu, Su, Cxu = mv, Sv, Cxv
-            mj = torch.cat([m, mu])
-            Sj = torch.cat([torch.cat([S, Cxu], 1), torch.cat([Cxu.T, Su], 1)], 0)
+                mj = torch.cat([m, mu])
+                Sj = torch.cat([torch.cat([S, Cxu], 1), torch.cat([Cxu.T, Su], 1)], 0)
             M, Sd, V = gp.moment_match(mj, Sj)
             C = (Sj @ V)[:D]  # Cov[x, Delta] (D, D)
             m = m + M

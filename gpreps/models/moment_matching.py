@@ -139,6 +139,13 @@ def _check_gaussian(m: Tensor, S: Tensor, D: int | None = None) -> tuple[Tensor,
     return m, 0.5 * (S + S.transpose(-1, -2))
 
 
+def _gaussian(m, S) -> tuple[Tensor, Tensor]:
+    """``m``, ``S`` as float64 tensors on ``m``'s device, checked (:func:`_check_gaussian`)."""
+    dev = m.device if isinstance(m, Tensor) else None
+    m = _as64("m", m, dev)
+    return _check_gaussian(m, _as64("S", S, m.device))
+
+
 def _chol_logdet(L: Tensor) -> Tensor:
     return 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
 
@@ -540,10 +547,7 @@ def gaussian_sin(m: Tensor, S: Tensor, scale=1.0) -> tuple[Tensor, Tensor, Tenso
     an exact rewriting of ``E[sin x_i sin x_j] - E[sin x_i] E[sin x_j]`` without cancellation
     for small ``S``.
     """
-    dev = m.device if isinstance(m, Tensor) else None
-    m = _as64("m", m, dev)
-    S = _as64("S", S, m.device)
-    m, S = _check_gaussian(m, S)
+    m, S = _gaussian(m, S)
     U = m.shape[-1]
     scale = _as64("scale", scale, m.device)
     if scale.ndim == 0:
@@ -579,10 +583,7 @@ def linear_gaussian(m: Tensor, S: Tensor, K: Tensor, k: Tensor) -> tuple[Tensor,
     ``(B..., U)``. Returns the joint mean ``(B..., D + U)`` = ``[m, K m + k]`` and covariance
     ``(B..., D + U, D + U)`` = ``[[S, S K^T], [K S, K S K^T]]``. (``S^{-1} Cov[x, u] = K^T``.)
     """
-    dev = m.device if isinstance(m, Tensor) else None
-    m = _as64("m", m, dev)
-    S = _as64("S", S, m.device)
-    m, S = _check_gaussian(m, S)
+    m, S = _gaussian(m, S)
     D = m.shape[-1]
     K = _as64("K", K, m.device)
     k = _as64("k", k, m.device)
@@ -607,10 +608,7 @@ def linear_gaussian(m: Tensor, S: Tensor, K: Tensor, k: Tensor) -> tuple[Tensor,
 def expected_quadratic_cost(m: Tensor, S: Tensor, Q: Tensor) -> Tensor:
     """``E[x^T Q x] = m^T Q m + tr(Q S)`` for ``x ~ N(m, S)``: ``m (B..., D)``,
     ``S (B..., D, D)``, ``Q (D, D)`` or ``(B..., D, D)`` -> ``(B...,)``."""
-    dev = m.device if isinstance(m, Tensor) else None
-    m = _as64("m", m, dev)
-    S = _as64("S", S, m.device)
-    m, S = _check_gaussian(m, S)
+    m, S = _gaussian(m, S)
     D = m.shape[-1]
     Q = _as64("Q", Q, m.device)
     if Q.ndim < 2 or Q.shape[-2:] != (D, D):
@@ -632,10 +630,7 @@ def expected_saturating_cost(m: Tensor, S: Tensor, Q: Tensor, ceiling: float) ->
 
     ``m (B..., D)``, ``S (B..., D, D)``, ``Q (D, D)`` (symmetric PSD) -> ``(B...,)``.
     """
-    dev = m.device if isinstance(m, Tensor) else None
-    m = _as64("m", m, dev)
-    S = _as64("S", S, m.device)
-    m, S = _check_gaussian(m, S)
+    m, S = _gaussian(m, S)
     D = m.shape[-1]
     Q = _as64("Q", Q, m.device)
     if tuple(Q.shape) != (D, D):
