@@ -567,8 +567,13 @@ class Trainer:
 
     def _final_figure(self) -> None:
         """The task's figure of the final policy: TensorBoard (``final_policy``, and the last
-        ``policy`` image where the last update drew none) and ``<run_dir>/final.png``."""
-        fig = self._figure()
+        ``policy`` image where the last update drew none) and ``<run_dir>/final.png``. A figure
+        that fails is a warning: the run's episodes, policy and metrics are already written."""
+        try:
+            fig = self._figure()
+        except Exception:  # noqa: BLE001 - a figure is for the eye; the run is done
+            log.warning("the task's figure of the final policy failed", exc_info=True)
+            return
         if fig is None:
             return
         try:

@@ -390,3 +390,24 @@ def test_the_figure_leaves_the_global_rng_alone(tmp_path):
     torch.manual_seed(5)
     t._figure()
     torch.testing.assert_close(torch.rand(3), expected)
+
+
+def test_a_failing_final_figure_is_a_warning_and_the_run_ends_with_its_results(tmp_path, caplog):
+    """The figure is for the eye: a task whose figure raises (as the tracked hockey figure did
+    for a context outside its box) still ends its run with the policy, metrics and episodes."""
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+    from gpreps.tasks.cannon import CannonTask
+
+    class Broken(CannonTask):
+        def figure(self, policy):
+            raise ValueError("no figure today")
+
+    t = Trainer(
+        Broken(), ContextualREPS(), RealEpisodes(), tmp_path / "r", max_episodes=40, progress=False
+    )
+    with caplog.at_level("WARNING"):
+        last = t.run()
+    assert last["episode"] == 40
+    assert "figure of the final policy failed" in caplog.text
+    assert (tmp_path / "r" / "policy.pt").exists() and not (tmp_path / "r" / "final.png").exists()

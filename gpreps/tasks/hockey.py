@@ -595,8 +595,13 @@ class HockeyTask(ModelBasedTask):
         return {"shooter": outcome["shooter_true"], "target": outcome["target_true"]}
 
     # -- the figure of a policy (TensorBoard and final.png) -------------------------------
-    #: the figure's contexts: two evaluation-grid contexts, the target near and far, d* 0.5 / 1 m
-    figure_contexts = ((1.5, 0.5, 0.5), (2.5, 1.5, 1.0))
+    @property
+    def figure_contexts(self) -> tuple[tuple[float, float, float], ...]:
+        """The figure's two contexts, corners of the context box: the target near the robot
+        with d* halfway up its range, and far with the largest d* (the untracked box: d* 0.5
+        and 1 m; the tracked one, d* in [0, 0.6] m: 0.3 and 0.6 m)."""
+        lo, hi = self.context_low.tolist(), self.context_high.tolist()
+        return ((lo[0], lo[1], (lo[2] + hi[2]) / 2), (hi[0], hi[1], hi[2]))
 
     def figure_frames(self, outcome: Outcome, context: torch.Tensor):
         """Frames of one episode (``outcome`` fields ``(T+1, ...)``, unbatched): the recording

@@ -360,6 +360,12 @@ def test_tracked_task_observes_the_pucks_and_scores_the_true_travel():
         true = t.true_pucks(a)
         torch.testing.assert_close(t.error(a, c), (0.5 - t.travel(true)).abs())
         assert float(t.flags(a, c)["hit"]) == 1.0
+        # the figure's contexts lie in the tracked box (d* <= 0.6 m), and the figure draws
+        assert t.figure_contexts == ((1.5, 0.5, 0.3), (2.5, 1.5, 0.6))
+        t.check_contexts(torch.tensor(t.figure_contexts, dtype=torch.float64))
+        import matplotlib.pyplot as plt
+
+        plt.close(t.figure(t.initial_policy()))
     finally:
         t.scene.close()
 
@@ -464,8 +470,8 @@ def test_figure_changes_no_outcome(task):
     "experiment, task_name, algorithms, max_episodes, seeds",
     [
         ("fig6_hockey_model_based", "hockey", "gpreps,gp_direct", 120, "0,1,2,3,4"),
-        ("fig6_hockey_model_free", "hockey", "reps", 10000, "0,1,2"),
-        ("fig6_hockey_crkr", "hockey", "crkr", 2000, "0,1,2"),
+        ("fig6_hockey_model_free", "hockey", "reps", 10000, "0,1,2,3,4"),
+        ("fig6_hockey_crkr", "hockey", "crkr", 2000, "0,1,2,3,4"),
         ("fig7_hockey_tracked", "hockey_tracked", "gpreps", 120, "0,1,2,3,4"),
     ],
 )
