@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -404,10 +405,12 @@ class ContextualREPS:
 
         Returns:
             {"kl", "eta", "entropy" (mean over ``contexts``), "ess" (1 / sum w^2),
-            "dual_success" (1.0 or 0.0)}. On dual failure the policy is left unchanged.
+            "dual_success" (1.0 or 0.0), "dual_s" and "policy_fit_s" (seconds)}. On dual failure the policy is left unchanged.
         """
         check_samples(contexts, omegas, returns, policy.context_dim, policy.omega_dim, "returns")
+        t0 = time.perf_counter()
         res = solve_dual(returns, self.features(contexts), self.epsilon)
+        t1 = time.perf_counter()
         w = res.weights.to(torch.float64)
         ess = float(1.0 / (w**2).sum()) if bool(torch.isfinite(w).all()) else math.nan
         if res.success:
@@ -428,6 +431,8 @@ class ContextualREPS:
             "entropy": float(policy.entropy(contexts).mean()),
             "ess": ess,
             "dual_success": 1.0 if res.success else 0.0,
+            "dual_s": t1 - t0,
+            "policy_fit_s": time.perf_counter() - t1,
         }
 
     def state_dict(self) -> dict[str, Any]:

@@ -23,6 +23,7 @@ override ``sample``).
 from __future__ import annotations
 
 import logging
+import time
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
@@ -103,6 +104,18 @@ class GPNode(Node):
             default) draws from the GP's predictive as the paper does, 0 propagates the mean.
             Values below 1 temper the independent per-step draws, which a feedback controller in
             the loop turns into jittery torques (see ``conf/model/throwing.yaml``).
+        warm_start: start each fit from the previous fit's hyper-parameters and pseudo inputs
+            (``SparseGP.fit(..., init=previous)``: its ``warm_iterations``), since one more
+            episode changes the model little. The first fit is from scratch; every
+            ``refit_every``-th fit, and wherever the warm fit's evidence per data point fell
+            by more than ``refit_tolerance`` nats below the previous fit's, a fit from scratch
+            is made as well and the one with the higher evidence is kept (a warm start could
+            otherwise stay in a local optimum the data have left).
+        refit_every: with ``warm_start``, every this many fits one is also from scratch.
+        refit_tolerance: see ``warm_start`` (nats per data point, summed over outputs).
+
+    After :meth:`fit`: ``last_fit`` is ``"scratch"``, ``"warm"`` or ``"warm+scratch"`` (both
+    were fitted, the better kept).
     """
 
     def __init__(
@@ -114,8 +127,22 @@ class GPNode(Node):
         max_points: int | None = None,
         gp: Callable[..., Any] | Mapping | None = None,
         sample_scale: float = 1.0,
+        warm_start: bool = False,
+        refit_every: int = 10,
+        refit_tolerance: float = 0.1,
     ) -> None:
         self.name = name
+        if not isinstance(warm_start, bool):
+            raise ConfigError(f"node {name!r}: warm_start={warm_start!r} must be a bool")
+        if isinstance(refit_every, bool) or not isinstance(refit_every, int) or refit_every < 1:
+            raise ConfigError(f"node {name!r}: refit_every={refit_every!r} must be an int >= 1")
+        if not 0.0 <= float(refit_tolerance) < float("inf"):
+            raise ConfigError(f"node {name!r}: refit_tolerance={refit_tolerance!r} must be >= 0")
+        self.warm_start = warm_start
+        self.refit_every = refit_every
+        self.refit_tolerance = float(refit_tolerance)
+        self._fits = 0
+        self.last_fit: str | None = None
         if not 0.0 <= float(sample_scale) < float("inf"):
             raise ConfigError(f"node {name!r}: sample_scale={sample_scale!r} must be >= 0")
         self.sample_scale = float(sample_scale)
@@ -144,7 +171,22 @@ class GPNode(Node):
             keep = torch.linspace(0, X.shape[0] - 1, self.max_points).round().long()
             X, Y = X[keep], Y[keep]
         target = Y - self._base(X) if self.delta else Y
-        self.model = self.gp_factory(name=self.name).fit(X, target)
+        previous = self.model if self.warm_start else None
+        if previous is None:
+            model, kind = self.gp_factory(name=self.name).fit(X, target), "scratch"
+        else:
+            model = self.gp_factory(name=self.name).fit(X, target, init=previous)
+            kind = "warm" if getattr(model, "warm_started", False) else "scratch"
+            prev_loss = getattr(previous, "final_loss", None)
+            periodic = self._fits % self.refit_every == 0
+            dropped = prev_loss is not None and model.final_loss > prev_loss + self.refit_tolerance
+            if kind == "warm" and (periodic or dropped):
+                cold = self.gp_factory(name=self.name).fit(X, target)
+                kind = "warm+scratch"
+                if cold.final_loss < model.final_loss:
+                    model = cold
+        self._fits += 1
+        self.model, self.last_fit = model, kind
         self._cache = self.model.cache
         return self
 
@@ -195,6 +237,10 @@ class ForwardModelGraph:
         self.nodes = dict(nodes)
         for name, node in self.nodes.items():
             node.name = name
+        self.fit_seconds: dict[str, float] = {}  # of the last fit, per node
+        #: of the last fit: fit_<node>_iterations (optimiser iterations run) and, for
+        #: GPNodes, fit_<node>_warm (1: warm-started, 0: from scratch)
+        self.fit_info: dict[str, float] = {}
 
     def __getitem__(self, name: str) -> Node:
         try:
@@ -214,7 +260,8 @@ class ForwardModelGraph:
             )
 
     def fit(self, data: Mapping[str, tuple[torch.Tensor, torch.Tensor]]) -> ForwardModelGraph:
-        """Fit every node on its ``data[name] = (X (N, d), Y (N, D))``."""
+        """Fit every node on its ``data[name] = (X (N, d), Y (N, D))``; the seconds each took
+        are in ``fit_seconds``."""
         self.check(data.keys(), "the training data")
         for name, node in self.nodes.items():
             X, Y = data[name]
@@ -224,7 +271,14 @@ class ForwardModelGraph:
                 X, Y = X[finite], Y[finite]
             if X.shape[0] == 0:
                 raise ModelFitError(f"node {name!r} has no finite training data")
+            t0 = time.perf_counter()
             node.fit(X, Y)
+            self.fit_seconds[name] = time.perf_counter() - t0
+            model = getattr(node, "model", None)
+            if getattr(model, "iterations_run", None) is not None:
+                self.fit_info[f"fit_{name}_iterations"] = float(model.iterations_run)
+            if getattr(node, "last_fit", None) is not None:
+                self.fit_info[f"fit_{name}_warm"] = float(node.last_fit == "warm")
         return self
 
     def to(self, dtype=None, device=None) -> ForwardModelGraph:

@@ -63,6 +63,12 @@ def standardised_error(
     return float((diff[:, keep] / scale[keep]).pow(2).mean().sqrt())
 
 
+def _sync(device: torch.device) -> None:
+    """Wait for the device's queued work (timings on a GPU)."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
 def _dtype(name: str) -> torch.dtype:
     if name not in _DTYPES:
         raise ConfigError(f"dtype={name!r} is not one of {sorted(_DTYPES)}")
@@ -107,6 +113,34 @@ def _node_data(task, episodes) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
     )
 
 
+def held_out_errors(graph: ForwardModelGraph, task, episodes, data) -> dict[str, float]:
+    """``model_<node>_error`` of the fitted ``graph`` on the node data of ``episodes`` (which
+    it was not fitted on): the RMSE of each node's predictive mean of Y, standardised per output
+    dim by the std over ``data`` (the node data it was fitted on) of what the node learns (the
+    change, for a delta node); see :func:`standardised_error`."""
+    held_out = _node_data(task, episodes)
+    graph = graph.to(dtype=torch.float64, device=torch.device("cpu"))
+    out = {}
+    with torch.no_grad():
+        for name, (X, Y) in held_out.items():
+            node = graph[name]
+            X, Y = X.to(torch.float64), Y.to(torch.float64)
+            finite = torch.isfinite(X).all(-1) & torch.isfinite(Y).all(-1)
+            X, Y = X[finite], Y[finite]
+            if X.shape[0] == 0:
+                continue
+            mean, _ = node.predict(X)  # of Y itself, also for a delta node
+            # a delta node learns the change: standardise by the change's spread
+            Xa, Ya = (t.to(torch.float64) for t in data[name])
+            ok = torch.isfinite(Xa).all(-1) & torch.isfinite(Ya).all(-1)
+            Xa, Ya = Xa[ok], Ya[ok]
+            ref = Ya - node._base(Xa) if getattr(node, "delta", False) else Ya
+            scale = ref.std(0) if ref.shape[0] > 1 else torch.zeros(ref.shape[-1])
+            err = standardised_error(mean, Y, scale, getattr(node, "angle_dims", ()))
+            out[f"model_{name}_error"] = err
+    return out
+
+
 class ModelRollouts(SampleSource):
     """GPREPS: artificial samples scored by trajectories sampled through the learned graph.
 
@@ -136,6 +170,7 @@ class ModelRollouts(SampleSource):
         self.dtype = _dtype(dtype)
         self.device = torch.device(device)
         self._fitted_on: frozenset[int] | None = None  # episode indices of the last fit
+        self.seconds: dict[str, float] = {}  # rollout_s, reward_s of the last expected_returns
 
     def check(self, task) -> None:
         if not isinstance(task, ModelBasedTask):
@@ -154,27 +189,7 @@ class ModelRollouts(SampleSource):
         new = [e for e in episodes if e.index not in self._fitted_on]
         if not new:
             return {}
-        held_out = _node_data(task, new)
-        graph = self.graph.to(dtype=torch.float64, device=torch.device("cpu"))
-        out = {}
-        with torch.no_grad():
-            for name, (X, Y) in held_out.items():
-                node = graph[name]
-                X, Y = X.to(torch.float64), Y.to(torch.float64)
-                finite = torch.isfinite(X).all(-1) & torch.isfinite(Y).all(-1)
-                X, Y = X[finite], Y[finite]
-                if X.shape[0] == 0:
-                    continue
-                mean, _ = node.predict(X)  # of Y itself, also for a delta node
-                # a delta node learns the change: standardise by the change's spread
-                Xa, Ya = (t.to(torch.float64) for t in data[name])
-                ok = torch.isfinite(Xa).all(-1) & torch.isfinite(Ya).all(-1)
-                Xa, Ya = Xa[ok], Ya[ok]
-                ref = Ya - node._base(Xa) if getattr(node, "delta", False) else Ya
-                scale = ref.std(0) if ref.shape[0] > 1 else torch.zeros(ref.shape[-1])
-                err = standardised_error(mean, Y, scale, getattr(node, "angle_dims", ()))
-                out[f"model_{name}_error"] = err
-        return out
+        return held_out_errors(self.graph, task, new, data)
 
     def draw(self, episodes, policy, task, generator) -> SampleSet:
         t0 = time.perf_counter()
@@ -199,7 +214,10 @@ class ModelRollouts(SampleSource):
                 "samples": float(self.M),
                 "dropped_trajectories": float(dropped),
                 "fit_s": t_fit,
-                "rollout_s": time.perf_counter() - t0,
+                **{f"fit_{name}_s": s for name, s in self.graph.fit_seconds.items()},
+                **self.graph.fit_info,
+                "sample_s": time.perf_counter() - t0,  # contexts, omegas, rollout, reward
+                **self.seconds,
                 **errors,
             },
         )
@@ -211,8 +229,12 @@ class ModelRollouts(SampleSource):
         graph = self.graph.to(dtype=self.dtype, device=self.device)
         c = contexts.to(self.dtype).to(self.device)
         w = omegas.to(self.dtype).to(self.device)
+        t0 = time.perf_counter()
         outcome = task.rollout(graph, c, w, self.L, generator)
+        _sync(self.device)
+        t1 = time.perf_counter()
         r = task.reward(outcome, c[:, None].expand(-1, self.L, -1)).to(torch.float64).cpu()
+        self.seconds = {"rollout_s": t1 - t0, "reward_s": time.perf_counter() - t1}
         finite = torch.isfinite(r)
         dropped = int((~finite).sum())
         if dropped:

@@ -256,7 +256,15 @@ def test_update_improves_expected_return():
         s = 2 * torch.rand(300, 1, generator=g, dtype=DT) - 1
         om = policy.sample(s, generator=g)
         stats = learner.update(policy, s, om, toy_returns(s, om))
-        assert set(stats) == {"kl", "eta", "entropy", "ess", "dual_success"}
+        assert set(stats) == {
+            "kl",
+            "eta",
+            "entropy",
+            "ess",
+            "dual_success",
+            "dual_s",
+            "policy_fit_s",
+        }
         assert stats["dual_success"] == 1.0
         assert stats["kl"] == pytest.approx(0.5, rel=1e-6)
         assert 1.0 <= stats["ess"] <= 300.0

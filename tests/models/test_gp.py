@@ -153,9 +153,9 @@ def test_fit_sets_and_restores_num_threads(monkeypatch):
     seen = []
     real = SparseGP._fit
 
-    def spy(self, X, Y):
+    def spy(self, X, Y, init=None):
         seen.append(torch.get_num_threads())
-        return real(self, X, Y)
+        return real(self, X, Y, init)
 
     monkeypatch.setattr(SparseGP, "_fit", spy)
     X, Y, _ = _data(n=20)

@@ -138,11 +138,21 @@ class SparseGP:
             iteration, and with several threads on a busy machine every parallel op waits for
             a free core (on the shared 2-core development VM, 2 threads made fits 6-50x
             slower, with the former GPyTorch objective as with this one).
+        tol: stop the optimisation early once the loss fell by less than ``tol`` (relative)
+            over the last 10 iterations (Adam; L-BFGS: its ``tolerance_change``); 0 (the
+            default): always run every iteration.
+        warm_iterations: iterations of a warm-started fit (``fit(X, Y, init=...)``).
+        warm_lr: Adam's step size in a warm-started fit (None: ``lr``). Adam's first steps
+            are about ``lr`` in every parameter whatever the gradient, so a fit that starts
+            near the optimum is best continued with a smaller step.
 
     Attributes (after :meth:`fit`):
         cache: the :class:`PredictiveCache` (float64, on the training data's device).
         jitter_used: the jitter the successful fit used.
         final_loss: negative evidence per data point, summed over outputs.
+        iterations_run: optimiser iterations the fit ran (fewer than asked where ``tol``
+            stopped it).
+        warm_started: the fit started from ``init``'s hyper-parameters and pseudo inputs.
     """
 
     def __init__(
@@ -161,6 +171,9 @@ class SparseGP:
         seed: int = 0,
         name: str = "gp",
         num_threads: int | None = 1,
+        tol: float = 0.0,
+        warm_iterations: int = 30,
+        warm_lr: float | None = None,
     ) -> None:
         if not isinstance(name, str) or not name:
             raise ConfigError(f"name={name!r} must be a non-empty string")
@@ -193,6 +206,18 @@ class SparseGP:
             isinstance(num_threads, bool) or not isinstance(num_threads, int) or num_threads < 1
         ):
             raise ConfigError(f"{name}: num_threads={num_threads!r} must be an int >= 1 or None")
+        if not isinstance(tol, (int, float)) or not math.isfinite(tol) or not 0 <= tol < 1:
+            raise ConfigError(f"{name}: tol={tol!r} must be a number in [0, 1)")
+        if (
+            isinstance(warm_iterations, bool)
+            or not isinstance(warm_iterations, int)
+            or warm_iterations < 0
+        ):
+            raise ConfigError(f"{name}: warm_iterations={warm_iterations!r} must be an int >= 0")
+        if warm_lr is not None and (
+            not isinstance(warm_lr, (int, float)) or not math.isfinite(warm_lr) or warm_lr <= 0
+        ):
+            raise ConfigError(f"{name}: warm_lr={warm_lr!r} must be a finite number > 0 or None")
         self.num_inducing = num_inducing
         self.approximation = approximation
         self.ard = ard
@@ -205,10 +230,15 @@ class SparseGP:
         self.optimizer = optimizer
         self.seed = seed
         self.num_threads = num_threads
+        self.tol = float(tol)
+        self.warm_iterations = warm_iterations
+        self.warm_lr = float(warm_lr) if warm_lr is not None else self.lr
 
         self.cache: PredictiveCache | None = None
         self.jitter_used: float | None = None
         self.final_loss: float | None = None
+        self.iterations_run: int | None = None
+        self.warm_started: bool = False
         self._model: _SparseGPModel | None = None
         self._casts: dict[tuple[torch.dtype, torch.device], PredictiveCache] = {}
         self._model_casts: dict[torch.dtype, _SparseGPModel] = {}
@@ -257,12 +287,18 @@ class SparseGP:
                 )
         return X.detach().to(torch.float64), Y.detach().to(torch.float64)
 
-    def fit(self, X: Tensor, Y: Tensor) -> SparseGP:
+    def fit(self, X: Tensor, Y: Tensor, init: SparseGP | PredictiveCache | None = None) -> SparseGP:
         """Fit hyperparameters and pseudo inputs by evidence maximisation, then build the cache.
 
         Args:
             X: (N, d) inputs (raw units, any float dtype; fitted in float64 on X's device).
             Y: (N, D) outputs.
+            init: a warm start: a fitted GP (or its cache) of the same shape (d, D, kernels,
+                pseudo inputs); its hyper-parameters, pseudo inputs and mean constants,
+                converted to raw units and into this data's standardisation, start the
+                optimisation, which runs ``warm_iterations`` iterations at ``warm_lr``. An
+                ``init`` that does not fit (another shape, or fewer pseudo inputs than a fresh
+                fit would use) is ignored: the fit starts from scratch (``warm_started``).
 
         Returns:
             self.
@@ -273,10 +309,50 @@ class SparseGP:
             ModelFitError: no jitter up to ``max_jitter`` gave a stable fit (names the node).
         """
         X64, Y64 = self._validate_data(X, Y)
+        if isinstance(init, SparseGP):
+            init = init.cache
+        if init is not None and not isinstance(init, PredictiveCache):
+            raise ConfigError(
+                f"{self.name}: init is a {type(init).__name__}, expected a fitted SparseGP or a "
+                "PredictiveCache"
+            )
         with torch_threads(self.num_threads):
-            return self._fit(X64, Y64)
+            return self._fit(X64, Y64, init)
 
-    def _fit(self, X64: Tensor, Y64: Tensor) -> SparseGP:
+    def _warm_start(
+        self, init: PredictiveCache, m: int, d: int, D: int, standardisation
+    ) -> dict[str, Tensor] | None:
+        """``init``'s parameters in this fit's standardised units (``Z``, ``ls``, ``sf2``,
+        ``sn2`` shaped for :meth:`_build_model`, ``c (D,)``), or None where its shape differs
+        from this fit's (input/output dims, kernels, ``m`` pseudo inputs)."""
+        K = 1 if self.shared_kernel else D
+        if (init.input_dim, init.output_dim, init.num_kernels, init.num_inducing) != (d, D, K, m):
+            return None
+        x_shift, x_scale, y_shift, y_scale = standardisation
+        c = init.to(dtype=torch.float64, device=x_shift.device)
+        ell_raw = c.lengthscale * c.x_scale  # (K, d)
+        Z_raw = c.Zs * c.lengthscale.unsqueeze(1) * c.x_scale + c.x_shift  # (K, m, d)
+        Z = (Z_raw - x_shift) / x_scale
+        ell = ell_raw / x_scale
+        if not self.ard:
+            ell = ell.mean(-1, keepdim=True)
+        if self.shared_kernel:  # one scale for outputs of different raw scales: keep it as is
+            sf2, sn2 = c.outputscale[:1], c.noise[:1]
+        else:
+            ratio = (c.y_scale / y_scale).square()
+            sf2, sn2 = c.outputscale * ratio, c.noise * ratio
+        start = {
+            "Z": Z[0] if self.shared_kernel else Z,
+            "ls": ell.reshape(K, 1, -1) if not self.shared_kernel else ell.reshape(1, -1),
+            "sf2": sf2,
+            "sn2": sn2,
+            "c": (c.y_shift - y_shift) / y_scale,  # the cache's y_shift is c in raw units
+        }
+        if not all(bool(torch.isfinite(t).all()) for t in start.values()):
+            return None
+        return start
+
+    def _fit(self, X64: Tensor, Y64: Tensor, init: PredictiveCache | None = None) -> SparseGP:
         """:meth:`fit` on validated float64 data."""
         N, d = X64.shape
         D = Y64.shape[1]
@@ -285,6 +361,14 @@ class SparseGP:
         Xs = (X64 - x_shift) / x_scale
         Ys = (Y64 - y_shift) / y_scale
         Z0 = _init_inducing(Xs, self.num_inducing, self.seed)
+        start = None
+        if init is not None:
+            std = (x_shift, x_scale, y_shift, y_scale)
+            start = self._warm_start(init, Z0.shape[0], d, D, std)
+            if start is None:
+                logger.debug(
+                    "%s: the warm start does not fit this data; fitting from scratch", self.name
+                )
         if Z0.shape[0] < self.num_inducing:
             logger.debug(
                 "%s: %d unique training inputs, using m=%d pseudo inputs instead of %d",
@@ -297,8 +381,11 @@ class SparseGP:
         jitter = self.jitter
         while True:
             try:
-                model = self._build_model(Xs, Ys, Z0, jitter)
-                loss = self._train(model)
+                model = self._build_model(Xs, Ys, Z0, jitter, start)
+                if start is None:
+                    loss, its = self._train(model, self.iterations, self.lr)
+                else:
+                    loss, its = self._train(model, self.warm_iterations, self.warm_lr)
                 cache = self._build_cache(model, Xs, Ys, x_shift, x_scale, y_shift, y_scale, jitter)
                 break
             except _FIT_FAILURES as exc:
@@ -323,6 +410,8 @@ class SparseGP:
         self.cache = cache
         self.jitter_used = jitter
         self.final_loss = loss
+        self.iterations_run = its
+        self.warm_started = start is not None
         self._casts = {}
         self._model_casts = {}
         logger.debug(
@@ -330,8 +419,11 @@ class SparseGP:
         )
         return self
 
-    def _build_model(self, Xs: Tensor, Ys: Tensor, Z0: Tensor, jitter: float) -> _SparseGPModel:
-        """The batched GPyTorch model, initialised deterministically (float64)."""
+    def _build_model(
+        self, Xs: Tensor, Ys: Tensor, Z0: Tensor, jitter: float, start: dict | None = None
+    ) -> _SparseGPModel:
+        """The batched GPyTorch model, initialised deterministically (float64): from the
+        data, or from ``start`` (:meth:`_warm_start`)."""
         N, d = Xs.shape
         D = Ys.shape[1]
         kb = torch.Size() if self.shared_kernel else torch.Size([D])
@@ -342,27 +434,35 @@ class SparseGP:
         x_spread = torch.where(x_spread > 1e-12, x_spread, torch.ones_like(x_spread))
         ls0 = math.sqrt(d) * (x_spread if self.ard else x_spread.mean().reshape(1))
 
+        noise_floor = 1e-6 * float(sf2_0.min())
         likelihood = gpytorch.likelihoods.GaussianLikelihood(
             batch_shape=noise_b,
-            noise_constraint=gpytorch.constraints.GreaterThan(1e-6 * float(sf2_0.min())),
+            noise_constraint=gpytorch.constraints.GreaterThan(noise_floor),
         ).to(Xs)
         rbf = RBFKernel(ard_num_dims=d if self.ard else None, batch_shape=kb).to(Xs)
         base = ScaleKernel(rbf, batch_shape=kb).to(Xs)
-        rbf.lengthscale = ls0.expand(*kb, 1, ls0.shape[-1]).clone()
-        base.outputscale = sf2_0.reshape(kb).clone()
-        likelihood.noise = (0.05 * sf2_0).reshape(*noise_b, 1).clone()
-        Z = Z0.clone() if self.shared_kernel else Z0.expand(D, *Z0.shape).clone()
+        if start is None:
+            rbf.lengthscale = ls0.expand(*kb, 1, ls0.shape[-1]).clone()
+            base.outputscale = sf2_0.reshape(kb).clone()
+            likelihood.noise = (0.05 * sf2_0).reshape(*noise_b, 1).clone()
+            Z = Z0.clone() if self.shared_kernel else Z0.expand(D, *Z0.shape).clone()
+        else:
+            rbf.lengthscale = start["ls"].reshape(*kb, 1, -1).clamp(min=1e-4).clone()
+            base.outputscale = start["sf2"].reshape(kb).clamp(min=1e-6).clone()
+            likelihood.noise = start["sn2"].reshape(*noise_b, 1).clamp(min=2 * noise_floor)
+            Z = start["Z"].clone()
         kernel_cls = FITCKernel if self.approximation == "fitc" else VFEKernel
         covar = kernel_cls(base, Z, likelihood, jitter=jitter).to(Xs)
         mean = gpytorch.means.ConstantMean(batch_shape=torch.Size([D])).to(Xs)
         with torch.no_grad():
-            mean.constant.copy_(Ys.mean(0))
+            mean.constant.copy_(Ys.mean(0) if start is None else start["c"])
         train_x = Xs.expand(D, N, d).contiguous()
         train_y = Ys.T.contiguous()
         return _SparseGPModel(train_x, train_y, likelihood, mean, covar)
 
-    def _train(self, model: _SparseGPModel) -> float:
-        """Maximise the evidence; returns the final loss (raises a fit failure on NaN).
+    def _train(self, model: _SparseGPModel, iterations: int, lr: float) -> tuple[float, int]:
+        """Maximise the evidence for at most ``iterations`` iterations (Adam at step ``lr``);
+        returns the final loss and the iterations run (raises a fit failure on NaN).
 
         The objective is :class:`SparseGPMarginalLogLikelihood` (direct O(N m^2) evidence, the
         same value as GPyTorch's exact marginal likelihood of ``model``). Adam is
@@ -383,21 +483,37 @@ class SparseGP:
             return loss
 
         loss_value = float("nan")
-        if self.iterations == 0:
+        run = 0
+        window = 10
+        if iterations == 0:
             with torch.no_grad():
                 loss_value = float(objective())
         elif self.optimizer == "adam":
-            opt = torch.optim.Adam(params, lr=self.lr, foreach=False)
-            for _ in range(self.iterations):
+            opt = torch.optim.Adam(params, lr=lr, foreach=False)
+            history: list[float] = []
+            for _ in range(iterations):
                 opt.zero_grad(set_to_none=True)
                 loss = objective()
                 loss.backward()
                 opt.step()
                 loss_value = float(loss.detach())
+                history.append(loss_value)
+                run += 1
+                if self.tol > 0 and len(history) > window:
+                    before = history[-1 - window]
+                    if before - loss_value <= self.tol * max(abs(before), 1.0):
+                        break
+            with torch.no_grad():  # the loss at the final parameters (after the last step)
+                loss_value = float(objective())
         else:
             opt = torch.optim.LBFGS(
-                params, lr=1.0, max_iter=self.iterations, line_search_fn="strong_wolfe"
+                params,
+                lr=1.0,
+                max_iter=iterations,
+                line_search_fn="strong_wolfe",
+                **({"tolerance_change": self.tol} if self.tol > 0 else {}),
             )
+            run = iterations
 
             def closure() -> Tensor:
                 opt.zero_grad(set_to_none=True)
@@ -406,10 +522,11 @@ class SparseGP:
                 return loss
 
             loss_value = float(opt.step(closure).detach())
+            run = int(opt.state[opt._params[0]].get("n_iter", iterations))
         for p in params:
             if not bool(torch.isfinite(p).all()):
                 raise _CholeskyFailure("non-finite hyperparameters after optimisation")
-        return loss_value
+        return loss_value, run
 
     @torch.no_grad()
     def _build_cache(
