@@ -405,7 +405,8 @@ class ContextualREPS:
 
         Returns:
             {"kl", "eta", "entropy" (mean over ``contexts``), "ess" (1 / sum w^2),
-            "dual_success" (1.0 or 0.0), "dual_s" and "policy_fit_s" (seconds)}. On dual failure the policy is left unchanged.
+            "dual_success" (1.0 or 0.0), "dual_s" and "policy_fit_s" (seconds)}. On dual
+            failure the policy is left unchanged.
         """
         check_samples(contexts, omegas, returns, policy.context_dim, policy.omega_dim, "returns")
         t0 = time.perf_counter()
