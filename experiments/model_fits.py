@@ -132,17 +132,17 @@ def main(argv=None) -> None:
         f"held out {args.held_out}, torch threads {torch.get_num_threads()}",
         flush=True,
     )
+    cfgs = {n: compose(args.task, [f"seed={args.seed}", *o]) for n, o in variants.items()}
     rows = []
     for name, overrides in variants.items():
         print(f"variant {name}: {' '.join(overrides) or '(the defaults)'}", flush=True)
-        cfg = compose(args.task, [f"seed={args.seed}", *overrides])
-        for row in fit_along(task, cfg, episodes, sizes, args.held_out, args.trajectories):
+        for row in fit_along(task, cfgs[name], episodes, sizes, args.held_out, args.trajectories):
             rows.append({"variant": name, **row})
-    keys = list(dict.fromkeys(k for r in rows for k in r))
-    with open(out / "model_fits.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+        keys = list(dict.fromkeys(k for r in rows for k in r))
+        with open(out / "model_fits.csv", "w", newline="") as f:  # after each variant
+            w = csv.DictWriter(f, fieldnames=keys)
+            w.writeheader()
+            w.writerows(rows)
     print(f"\nmedians over store sizes ({out / 'model_fits.csv'}):")
     cols = [k for k in keys if k not in ("variant", "E")]
     print("| variant | " + " | ".join(cols) + " |")

@@ -229,16 +229,25 @@ class PlanarChain:
         u, du = self._dirs(q)
         return torch.einsum("ijk,...ja->...iak", self._p(q)["Wk"], du), u
 
+    @staticmethod
+    def _left(W: Tensor, A: Tensor) -> Tensor:
+        """``W @ A`` for a constant ``W (r, n)`` and a batch ``A (B..., n, 2)``, as one large
+        matrix product (``A^T W^T``, whose batch torch folds into the rows) rather than a
+        batch of tiny ones, which is several times slower on the rollout's 10^4 particles."""
+        n = A.shape[-2]
+        out = A.transpose(-1, -2).reshape(-1, n) @ W.T  # (B * 2, r)
+        return out.reshape(*A.shape[:-2], A.shape[-1], W.shape[0]).transpose(-1, -2)
+
     def _centripetal(self, u: Tensor, qd: Tensor) -> Tensor:
         """CoM accelerations at ``qdd = 0``: ``-sum_j W[i, j] u_j omega_j^2``, ``(B..., n, 2)``."""
         omega = torch.cumsum(qd, -1)
-        return -(self._p(u)["W"] @ (u * (omega * omega)[..., None]))
+        return -self._left(self._p(u)["W"], u * (omega * omega)[..., None])
 
     def _weighted_jacobian(self, q: Tensor) -> tuple[Tensor, Tensor]:
         """``X (B..., n_joint, 2 n_link)`` with ``X[..., k, 2 i + a] = sqrt(m_i) Jv_i[a, k]``
         and the link directions ``u (B..., n, 2)``; ``M = X X^T + M_rot``."""
         u, du = self._dirs(q)
-        X = (self._p(q)["Wm"] @ du).reshape(*q.shape[:-1], self.n, 2 * self.n)
+        X = self._left(self._p(q)["Wm"], du).reshape(*q.shape[:-1], self.n, 2 * self.n)
         return X, u
 
     def _mass_and_bias(self, q: Tensor, qd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
@@ -324,8 +333,15 @@ class PlanarChain:
         self._check("q", q)
         self._check("qd", qd)
         self._check("qdd", qdd)
-        M, bias, _ = self._mass_and_bias(q, qd)
-        return (M @ qdd[..., None])[..., 0] + bias + self._p(q)["d"] * qd
+        # tau = X (X^T qdd + a) + M_rot qdd + d qd with M = X X^T + M_rot, bias = X a: two
+        # matrix-vector products per particle instead of forming M (the rollout's hot path)
+        p = self._p(q)
+        X, u = self._weighted_jacobian(q)
+        acc = self._centripetal(u, qd) + p["g_up"]  # a_i - g at qdd = 0
+        a = (p["sqrt_m"][:, None] * acc).reshape(*acc.shape[:-2], 2 * self.n)
+        v = (X * qdd[..., None]).sum(-2) + a  # (B..., 2 n): elementwise, no tiny matmuls
+        tau = (X * v[..., None, :]).sum(-1)
+        return tau + qdd @ p["M_rot"].T + p["d"] * qd
 
     def forward_dynamics(self, q: Tensor, qd: Tensor, tau: Tensor) -> Tensor:
         """Joint accelerations ``qdd = M^{-1} (tau - C qd - g - d qd)``: ``(B..., n) -> (B...,

@@ -1,0 +1,49 @@
+"""The end-to-end update benchmark runs, splits the update and compares variants."""
+
+from __future__ import annotations
+
+import pytest
+
+from gpreps.bench.update import main
+from gpreps.errors import ConfigError
+
+SMALL = [
+    "--set", "algorithm.source.num_samples=20",
+    "--set", "algorithm.source.num_trajectories=2",
+    "--set", "model.nodes.flight.gp.iterations=5",
+    "--set", "model.nodes.release.gp.iterations=5",
+]  # fmt: skip
+
+
+def test_update_benchmark_times_the_split_of_one_update(capsys):
+    out = main(
+        [
+            "--task",
+            "cannon",
+            "--episodes",
+            "4,6",
+            "--repeats",
+            "1",
+            *SMALL,
+            "--compare",
+            "model.nodes.flight.warm_start=true",
+        ]  # fmt: skip
+    )
+    assert set(out["sizes"]) == {4, 6}
+    for E in (4, 6):
+        for variant in ("base", "compare"):
+            row = out["sizes"][E][variant]
+            for key in ("update_s", "draw_s", "fit_flight_s", "fit_release_s", "rollout_s",
+                        "reward_s", "dual_s", "policy_fit_s"):  # fmt: skip
+                assert row[key] > 0, key
+            parts = sum(v for k, v in row.items() if k not in ("update_s", "draw_s", "other_s"))
+            assert parts + row["other_s"] == pytest.approx(row["update_s"])
+            assert row["draw_s"] <= row["update_s"]
+    text = capsys.readouterr().out
+    assert "torch threads 1" in text and "base / compare update time" in text
+
+
+@pytest.mark.parametrize("sizes", ["1", "a,b", ""])
+def test_bad_store_sizes_are_named(sizes):
+    with pytest.raises(ConfigError, match="--episodes"):
+        main(["--task", "cannon", "--episodes", sizes])
