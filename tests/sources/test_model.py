@@ -1,5 +1,6 @@
 """The rollout sampler against the true simulator (known nodes), shapes, seeds, drops."""
 
+import pytest
 import torch
 
 from gpreps.data import Episode
@@ -123,3 +124,27 @@ def test_sample_scale_tempers_the_draws_around_the_mean():
     torch.testing.assert_close(zero.sample(Xs, noise), mean)
     with pytest.raises(ConfigError, match="sample_scale"):
         GPNode("d", sample_scale=-1.0)
+
+
+@pytest.mark.gpu
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_rollout_on_cuda_matches_the_cpu():
+    """device: cuda (float32) gives the CPU's expected returns for the same fitted graph and
+    noise (the noise is drawn on the CPU and moved): returns within 1e-3 relative."""
+    task = CannonTask()
+    graph = ForwardModelGraph(
+        {
+            "release": GPNode(gp={"num_inducing": 10, "iterations": 20}),
+            "flight": GPNode(delta=True, max_points=200, gp={"num_inducing": 10, "iterations": 20}),
+        }
+    )
+    eps = episodes(task, n=10)
+    g = torch.Generator().manual_seed(0)
+    cpu = ModelRollouts(graph, num_samples=50, num_trajectories=4)
+    cpu.draw(eps, task.initial_policy(), task, g)  # fits the graph
+    contexts = task.sample_contexts(50, g)
+    omegas = task.initial_policy().sample(contexts, g)
+    gpu = ModelRollouts(graph, num_samples=50, num_trajectories=4, device="cuda")
+    r_cpu, _ = cpu.expected_returns(task, contexts, omegas, torch.Generator().manual_seed(3))
+    r_gpu, _ = gpu.expected_returns(task, contexts, omegas, torch.Generator().manual_seed(3))
+    torch.testing.assert_close(r_gpu, r_cpu, rtol=1e-3, atol=1e-4)

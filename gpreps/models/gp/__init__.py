@@ -60,6 +60,15 @@ output variance and noise. The noise must be shared for ``Sigma``, and so ``Q``,
 all outputs, which is what lets the fast path compute ``k*`` and ``k*^T Q k*`` once for all
 outputs.
 
+Warm starts: ``SparseGP.fit(X, Y, init=previous)`` starts the optimisation from a previous fit's
+hyper-parameters, pseudo inputs and mean constants, converted to raw units and into the new
+data's standardisation (exactly: with no iteration the raw-unit parameters are the previous
+ones, ``tests/models/test_warm_start.py``), and runs ``warm_iterations`` Adam steps at
+``warm_lr``; :class:`~gpreps.models.graph.GPNode` (``warm_start``, ``refit_every``,
+``refit_tolerance``) decides when a node refits from scratch. What the predictive cache holds
+depends on every hyper-parameter and pseudo input, so it is rebuilt after each fit (one
+``O(N m^2)`` pass, about the cost of one optimiser iteration); nothing else carries over.
+
 Units: with ``standardize=True`` inputs and outputs are shifted and scaled to zero mean and unit
 variance per dimension (a constant dimension gets scale 1); the cache stores the shifts and
 scales so :func:`cached_predict` takes and returns raw units. Fitting and the cache
