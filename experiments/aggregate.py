@@ -40,11 +40,16 @@ from pathlib import Path
 import yaml
 
 
-def load_runs(sweeps: list[Path]) -> tuple[dict[str, list[list[dict]]], dict]:
-    """Per algorithm: each seed's evaluated rows, and each job's (update seconds, wall seconds)."""
+def load_runs(
+    sweeps: list[Path], labels: list[str] | None = None
+) -> tuple[dict[str, list[list[dict]]], dict]:
+    """Per algorithm: each seed's evaluated rows, and each job's (update seconds, wall seconds).
+    ``labels`` (one per sweep): appended to its jobs' algorithm names, ``gpreps[<label>]``."""
     runs: dict[str, list[list[dict]]] = defaultdict(list)
     timing: dict[str, list[tuple[list[float], float]]] = defaultdict(list)
-    for metrics in sorted(m for sweep in sweeps for m in sweep.glob("*/metrics.csv")):
+    tag = dict(zip(sweeps, labels)) if labels else {}
+    found = sorted((m, sweep) for sweep in sweeps for m in sweep.glob("*/metrics.csv"))
+    for metrics, sweep in found:
         overrides = yaml.safe_load((metrics.parent / ".hydra" / "overrides.yaml").read_text())
         kv = dict(o.split("=", 1) for o in overrides)
         algorithm = kv.get("algorithm", "reps")
@@ -55,6 +60,8 @@ def load_runs(sweeps: list[Path]) -> tuple[dict[str, list[list[dict]]], dict]:
         covariance = kv.get("algorithm.learner.covariance")
         if covariance:  # a covariance fit other than the algorithm's default, e.g. gpreps[ml]
             algorithm = f"{algorithm}[{covariance}]"
+        if tag.get(sweep):
+            algorithm = f"{algorithm}[{tag[sweep]}]"
         with open(metrics) as f:
             rows = [{k: float(v) for k, v in r.items() if v != ""} for r in csv.DictReader(f)]
         runs[algorithm].append([r for r in rows if "eval_reward" in r])
@@ -122,6 +129,12 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("sweep", type=Path, nargs="+", help="one or more multirun directories")
     p.add_argument("--name", required=True)
+    p.add_argument(
+        "--labels",
+        nargs="*",
+        help="one per sweep, appended to its algorithm names (gpreps[<label>]): compare "
+        "variants of one algorithm",
+    )
     p.add_argument("--out", type=Path, help="output folder (default: the first sweep's)")
     p.add_argument("--thresholds", type=float, nargs="*", default=[1.0, 0.5, 0.3])
     p.add_argument("--at", type=float, nargs="*", default=[], help="episodes to report")
@@ -151,7 +164,9 @@ def main(argv: list[str] | None = None) -> None:
         with open(a.best_achievable) as f:
             rows = list(csv.DictReader(f))
         best = {k: sum(float(r[k]) for r in rows) / len(rows) for k in ("reward", "error")}
-    runs, timing = load_runs(a.sweep)
+    if a.labels and len(a.labels) != len(a.sweep):
+        p.error(f"--labels has {len(a.labels)} entries for {len(a.sweep)} sweeps")
+    runs, timing = load_runs(a.sweep, a.labels)
     if not runs:
         raise SystemExit(f"no */metrics.csv under {[str(x) for x in a.sweep]}")
     a.out.mkdir(parents=True, exist_ok=True)

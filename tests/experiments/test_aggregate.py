@@ -92,3 +92,17 @@ def test_region_keys_covariance_labels_and_default_output_folder(tmp_path, capsy
     far = out[out.index("until eval_error_far") :]
     assert "gpreps: 0.1 m: 10 [10, 10] (1/2); final 0.275 +- 0.225" in far
     assert "gpreps[ml]: 0.1 m: never (0/1); final nan +- nan" in far
+
+
+def test_labels_tell_variants_of_one_algorithm_apart(tmp_path, capsys):
+    old, new = tmp_path / "old", tmp_path / "new"
+    job(old, 0, [row(0, 5.0, 0, 0), row(10, 1.0, 0, 30)])
+    job(new, 0, [row(0, 5.0, 0, 0), row(10, 0.2, 0, 30)])
+    aggregate.main(
+        [str(old), str(new), "--name", "v", "--out", str(tmp_path), "--labels", "old", "new"]
+    )
+    out = capsys.readouterr().out
+    assert "| gpreps[old] | 1 | 10 | -1.000 +- 0.000 | 1.000 +- 0.000 |" in out
+    assert "| gpreps[new] | 1 | 10 | -0.200 +- 0.000 | 0.200 +- 0.000 |" in out
+    with pytest.raises(SystemExit):
+        aggregate.main([str(old), str(new), "--name", "v", "--labels", "one"])
