@@ -21,8 +21,11 @@ takes Hydra overrides of it, e.g. ``model.nodes.dynamics.gp.shared_kernel=true``
 (repeat by repeat, so that both see the same machine load), and prints the ratio.
 
 Printed: per store size the median seconds of the update and its split (``fit_<node>_s``,
-``rollout_s``, ``reward_s``, ``dual_s``, ``policy_fit_s``, the rest as ``other_s``), with the
-torch thread count and the machine's load average (a benchmark on a busy machine says so).
+``rollout_s``, ``reward_s``, ``dual_s``, ``policy_fit_s``, the rest as ``other_s``), the
+rollout's own split (``rollout.<node>_s``: the seconds in each node's sampling,
+``rollout.task_s``: the task's per-step work around them, e.g. controller and inverse dynamics),
+with the torch thread count and the machine's load average (a benchmark on a busy machine says
+so).
 """
 
 from __future__ import annotations
@@ -87,6 +90,7 @@ def time_update(cfg, trainer, episodes: int, seed: int = 0) -> dict[str, float]:
     if len(usable) > 1:
         source.draw(usable[:-1], policy, trainer.task, derive_generator(seed, "update", 0))
     gen = derive_generator(seed, "update", 1)
+    node_s = _time_node_samples(source)
     t0 = time.perf_counter()
     samples = source.draw(usable, policy, trainer.task, gen)
     t1 = time.perf_counter()
@@ -99,9 +103,37 @@ def time_update(cfg, trainer, episodes: int, seed: int = 0) -> dict[str, float]:
     out.pop("sample_s", None)
     out["draw_s"] = t1 - t0
     out["update_s"] = t2 - t0
-    parts = [v for k, v in out.items() if k not in ("draw_s", "update_s")]
+    parts = [v for k, v in out.items() if k not in ("draw_s", "update_s")]  # no rollout.*
     out["other_s"] = out["update_s"] - sum(parts)
+    if node_s and "rollout_s" in out:  # the rollout's own split: each node's sampling, the rest
+        for name, s in node_s.items():
+            out[f"rollout.{name}_s"] = s
+        out["rollout.task_s"] = out["rollout_s"] - sum(node_s.values())
     return out
+
+
+def _time_node_samples(source) -> dict[str, float]:
+    """Wrap the ``sample`` of each node of ``source``'s graph (if it has one) so that the
+    seconds spent in it add up in the returned dict (by node name): the rollout's time in the
+    forward models, apart from the task's own per-step work (controller, kinematics, ...)."""
+    graph = getattr(source, "graph", None)
+    if graph is None:
+        return {}
+    seconds = {name: 0.0 for name in graph.nodes}
+
+    def timed(name, sample):
+        def wrapper(*args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return sample(*args, **kwargs)
+            finally:
+                seconds[name] += time.perf_counter() - t
+
+        return wrapper
+
+    for name, node in graph.nodes.items():
+        node.sample = timed(name, node.sample)  # an instance attribute: this source only
+    return seconds
 
 
 def _median(rows: list[dict[str, float]]) -> dict[str, float]:

@@ -36,9 +36,14 @@ def test_update_benchmark_times_the_split_of_one_update(capsys):
             for key in ("update_s", "draw_s", "fit_flight_s", "fit_release_s", "rollout_s",
                         "reward_s", "dual_s", "policy_fit_s"):  # fmt: skip
                 assert row[key] > 0, key
-            parts = sum(v for k, v in row.items() if k not in ("update_s", "draw_s", "other_s"))
+            skip = ("update_s", "draw_s", "other_s")
+            parts = sum(v for k, v in row.items() if k not in skip and not k.startswith("rollout."))
             assert parts + row["other_s"] == pytest.approx(row["update_s"])
             assert row["draw_s"] <= row["update_s"]
+            # the rollout's split: each node's sampling and the task's work around it
+            inner = row["rollout.release_s"] + row["rollout.flight_s"] + row["rollout.task_s"]
+            assert inner == pytest.approx(row["rollout_s"])
+            assert row["rollout.release_s"] > 0 and row["rollout.flight_s"] > 0
     text = capsys.readouterr().out
     assert "torch threads 1" in text and "base / compare update time" in text
 
