@@ -250,14 +250,18 @@ class PlanarChain:
         X = self._left(self._p(q)["Wm"], du).reshape(*q.shape[:-1], self.n, 2 * self.n)
         return X, u
 
+    def _bias_acc(self, u: Tensor, qd: Tensor) -> Tensor:
+        """``a (B..., 2 n_link)``: ``sqrt(m_i) (a_i - g)`` at ``qdd = 0``, so that the bias
+        torques ``C qd + g = X a``."""
+        p = self._p(u)
+        acc = self._centripetal(u, qd) + p["g_up"]  # a_i - g at qdd = 0
+        return (p["sqrt_m"][:, None] * acc).reshape(*acc.shape[:-2], 2 * self.n)
+
     def _mass_and_bias(self, q: Tensor, qd: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(M (B..., n, n), C qd + g (B..., n), X)`` in a few batched matmuls."""
-        p = self._p(q)
         X, u = self._weighted_jacobian(q)
-        M = X @ X.transpose(-1, -2) + p["M_rot"]
-        acc = self._centripetal(u, qd) + p["g_up"]  # a_i - g at qdd = 0
-        acc = (p["sqrt_m"][:, None] * acc).reshape(*acc.shape[:-2], 1, 2 * self.n)
-        bias = (acc @ X.transpose(-1, -2))[..., 0, :]
+        M = X @ X.transpose(-1, -2) + self._p(q)["M_rot"]
+        bias = (self._bias_acc(u, qd)[..., None, :] @ X.transpose(-1, -2))[..., 0, :]
         return M, bias, X
 
     # --------------------------------------------------------------- kinematics
@@ -337,9 +341,7 @@ class PlanarChain:
         # matrix-vector products per particle instead of forming M (the rollout's hot path)
         p = self._p(q)
         X, u = self._weighted_jacobian(q)
-        acc = self._centripetal(u, qd) + p["g_up"]  # a_i - g at qdd = 0
-        a = (p["sqrt_m"][:, None] * acc).reshape(*acc.shape[:-2], 2 * self.n)
-        v = (X * qdd[..., None]).sum(-2) + a  # (B..., 2 n): elementwise, no tiny matmuls
+        v = (X * qdd[..., None]).sum(-2) + self._bias_acc(u, qd)  # (B..., 2 n), elementwise
         tau = (X * v[..., None, :]).sum(-1)
         return tau + qdd @ p["M_rot"].T + p["d"] * qd
 
