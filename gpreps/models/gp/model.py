@@ -297,8 +297,9 @@ class SparseGP:
                 pseudo inputs); its hyper-parameters, pseudo inputs and mean constants,
                 converted to raw units and into this data's standardisation, start the
                 optimisation, which runs ``warm_iterations`` iterations at ``warm_lr``. An
-                ``init`` that does not fit (another shape, or fewer pseudo inputs than a fresh
-                fit would use) is ignored: the fit starts from scratch (``warm_started``).
+                ``init`` that does not fit (other dimensions, or another number of pseudo inputs,
+                as while the data have fewer unique inputs than ``num_inducing``) is ignored:
+                the fit starts from scratch (``warm_started`` says which).
 
         Returns:
             self.
