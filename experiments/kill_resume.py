@@ -49,8 +49,13 @@ def stored(run_dir: Path) -> int:
 def metrics(run_dir: Path) -> list[dict]:
     with open(run_dir / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
-    drop = {"update_s", "fit_s", "rollout_s", "wall_s"}  # wall times differ between runs
-    return [{k: v for k, v in r.items() if k not in drop} for r in rows]
+
+    # seconds of computation (update_s, fit_s, rollout_s, dual_s, ..., wall_s) differ between
+    # runs; experience_s (seconds of real interaction) does not
+    def kept(k: str) -> bool:
+        return not k.endswith("_s") or k == "experience_s"
+
+    return [{k: v for k, v in r.items() if kept(k)} for r in rows]
 
 
 def check(reference: Path, killed: Path, expected: int) -> list[str]:

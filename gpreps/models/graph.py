@@ -57,6 +57,13 @@ class Node(ABC):
         """Cast what prediction needs (called once per rollout, not per step)."""
         return self
 
+    def state_dict(self) -> dict[str, Any]:
+        """What the next fit builds on (checkpointed with the run; default: nothing)."""
+        return {}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:  # noqa: B027 - optional hook
+        """Restore :meth:`state_dict` (on a resume)."""
+
 
 class KnownNode(Node):
     """A node whose function is known (no learning): subclass and override ``function``.
@@ -190,6 +197,33 @@ class GPNode(Node):
         self._cache = self.model.cache
         return self
 
+    def state_dict(self) -> dict[str, Any]:
+        """With ``warm_start``: the last fit's predictive cache, evidence and the fit count, so
+        that a resumed run's next fit warm-starts (and refits from scratch) exactly as the
+        uninterrupted run's would; without it nothing (every fit starts from scratch)."""
+        if not self.warm_start or self.model is None:
+            return {}
+        return {
+            "cache": self.model.state_dict(),
+            "final_loss": float(self.model.final_loss),
+            "fits": int(self._fits),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if not state or not self.warm_start:
+            return
+        from gpreps.models.gp import SparseGP
+
+        try:
+            model = SparseGP.from_cache(state["cache"], name=self.name)
+            model.final_loss = float(state["final_loss"])
+            fits = int(state["fits"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelFitError(f"node {self.name!r}: a malformed checkpointed model ({e})") from e
+        self.model, self._fits, self.last_fit = model, fits, None
+        self._cache, self._workspace = model.cache, None
+        self._D = model.cache.output_dim
+
     def to(self, dtype=None, device=None) -> GPNode:
         if self.model is None:
             raise ModelFitError(f"node {self.name!r} is used before it was fitted")
@@ -280,6 +314,15 @@ class ForwardModelGraph:
             if getattr(node, "last_fit", None) is not None:
                 self.fit_info[f"fit_{name}_warm"] = float(node.last_fit == "warm")
         return self
+
+    def state_dict(self) -> dict[str, Any]:
+        """Per node, what its next fit builds on (:meth:`Node.state_dict`)."""
+        return {name: node.state_dict() for name, node in self.nodes.items()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        for name, node_state in state.items():
+            if name in self.nodes:
+                self.nodes[name].load_state_dict(node_state)
 
     def to(self, dtype=None, device=None) -> ForwardModelGraph:
         for node in self.nodes.values():

@@ -13,7 +13,8 @@ Every algorithm of the paper shares the Trainer's loop; they differ only in the 
 
 A source subclasses :class:`gpreps.interfaces.SampleSource` and overrides ``draw``; it may keep
 state (``state_dict``), but the Trainer refits anything learned from the store on resume, so
-most sources need none.
+most sources need none; :class:`ModelRollouts` keeps its warm-started nodes' last fits (what the
+next fit continues from), so that a resumed run continues exactly.
 """
 
 from gpreps.interfaces import SampleSet, SampleSource

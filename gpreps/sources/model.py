@@ -17,7 +17,9 @@ real episodes that arrived since (held out: that model never saw them); ``model_
 in the update's info is the RMSE of its predictive mean, standardised per output dimension by
 the std of the node's targets (:func:`standardised_error`), so ~0 is a perfect model and ~1 one
 that knows no more than the targets' mean. GP direct reports ``model_reward_error`` likewise.
-The first update (and the first after a resume: the models are not checkpointed) has none.
+The first update has none (nor the first after a resume, unless every node's last fit was
+checkpointed: nodes with ``warm_start`` keep theirs in the run's checkpoint, so that a resumed
+run's fits continue exactly as the uninterrupted run's).
 
 Symbols: M = ``num_samples``, L = ``num_trajectories``, C context dim, W omega dim.
 """
@@ -171,6 +173,22 @@ class ModelRollouts(SampleSource):
         self.device = torch.device(device)
         self._fitted_on: frozenset[int] | None = None  # episode indices of the last fit
         self.seconds: dict[str, float] = {}  # rollout_s, reward_s of the last expected_returns
+
+    def state_dict(self) -> dict[str, Any]:
+        """The graph's warm-start state (:meth:`ForwardModelGraph.state_dict`) and which
+        episodes the last fit saw (the held-out model errors), checkpointed with the run."""
+        fitted = sorted(self._fitted_on) if self._fitted_on is not None else None
+        return {"graph": self.graph.state_dict(), "fitted_on": fitted}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        if not state:
+            return
+        self.graph.load_state_dict(state.get("graph", {}))
+        fitted = state.get("fitted_on")
+        # the held-out errors need the last fit's models: only where all were restored
+        restored = all(getattr(n, "model", None) is not None for n in self.graph.nodes.values())
+        if fitted is not None and restored:
+            self._fitted_on = frozenset(int(i) for i in fitted)
 
     def check(self, task) -> None:
         if not isinstance(task, ModelBasedTask):

@@ -156,3 +156,22 @@ def test_gp_node_rejects_bad_refit_options():
         _node(warm_start="yes")
     with pytest.raises(ConfigError, match="refit_tolerance"):
         _node(refit_tolerance=-1.0)
+
+
+def test_gp_node_state_round_trip_and_a_malformed_state_is_named():
+    from gpreps.errors import ModelFitError
+
+    X, Y = _data(n=100)
+    node = _node(warm_start=True)
+    node.fit(X[:60], Y[:60])
+    state = node.state_dict()
+    other = _node(warm_start=True)
+    other.load_state_dict(state)
+    torch.testing.assert_close(other.predict(X)[0], node.predict(X)[0], rtol=0, atol=0)
+    node.fit(X, Y)
+    other.fit(X, Y)  # the same warm fit from the restored state
+    assert other.last_fit == node.last_fit == "warm"
+    torch.testing.assert_close(other.predict(X)[0], node.predict(X)[0], rtol=0, atol=0)
+    assert _node(warm_start=False).state_dict() == {}
+    with pytest.raises(ModelFitError, match="malformed checkpointed model"):
+        _node(warm_start=True).load_state_dict({"cache": {}, "final_loss": 1.0, "fits": 1})
