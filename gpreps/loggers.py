@@ -178,7 +178,7 @@ class TensorBoardLogger:
         Args:
             config_yaml: the composed config, e.g. ``OmegaConf.to_yaml(cfg)``.
             hparams: name -> bool/int/float/str (e.g. :func:`flatten_config` of the config);
-                other values are logged as their ``str``, None left out.
+                other values are made scalars as :func:`flatten_config` does (None left out).
             metrics: the HParams table's metric columns, as metrics.csv names (a dict's keys;
                 default :data:`HPARAM_METRICS`). The table shows each one's last logged
                 value, so it holds the final values at the end of the run, no placeholders.
@@ -186,11 +186,7 @@ class TensorBoardLogger:
         Written with the first scalars or figure (after the Trainer has set the purge step
         of a resumed run), at step 0, or at the resumed step on a resume.
         """
-        hp: dict[str, Scalar] = {}
-        for k, v in hparams.items():
-            if v is None:
-                continue
-            hp[str(k)] = v if isinstance(v, (bool, int, float, str)) else str(v)
+        hp = flatten_config({str(k): v for k, v in hparams.items()})
         names = list(metrics) if metrics is not None else list(HPARAM_METRICS)
         self._pending_config = (str(config_yaml), hp, names)
 

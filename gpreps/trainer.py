@@ -542,22 +542,23 @@ class Trainer:
             finally:
                 self.logger.close()
 
-    def _figure(self):
-        """The task's figure of the current policy (None: the task has none); the global RNG
-        is left as it was (a task may draw its figure's noise from it)."""
-        with torch.no_grad(), torch.random.fork_rng(devices=[]):
-            return self.task.figure(self.policy)
+    def _figure(self, what: str = "the policy"):
+        """The task's figure of the current policy (None: the task has none, or drawing it
+        failed, which is a warning: a figure is for the eye, the run goes on); the global
+        RNG is left as it was (a task may draw its figure's noise from it)."""
+        try:
+            with torch.no_grad(), torch.random.fork_rng(devices=[]):
+                return self.task.figure(self.policy)
+        except Exception:  # noqa: BLE001 - a figure is for the eye; training goes on
+            log.warning("the task's figure of %s failed", what, exc_info=True)
+            return None
 
     def _policy_figure(self, step: int) -> None:
         """The task's figure of the policy now, to the logger as ``policy`` (skipped for the
-        NullLogger; a figure that fails is a warning, not the end of the run)."""
+        NullLogger)."""
         if isinstance(self.logger, NullLogger):
             return
-        try:
-            fig = self._figure()
-        except Exception:  # noqa: BLE001 - a figure is for the eye; training goes on
-            log.warning("the task's figure of the policy failed at step %d", step, exc_info=True)
-            return
+        fig = self._figure(f"the policy at step {step}")
         if fig is None:
             return
         try:
@@ -569,11 +570,7 @@ class Trainer:
         """The task's figure of the final policy: TensorBoard (``final_policy``, and the last
         ``policy`` image where the last update drew none) and ``<run_dir>/final.png``. A figure
         that fails is a warning: the run's episodes, policy and metrics are already written."""
-        try:
-            fig = self._figure()
-        except Exception:  # noqa: BLE001 - a figure is for the eye; the run is done
-            log.warning("the task's figure of the final policy failed", exc_info=True)
-            return
+        fig = self._figure("the final policy")
         if fig is None:
             return
         try:

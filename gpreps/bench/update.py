@@ -47,13 +47,13 @@ from gpreps.errors import ConfigError
 
 __all__ = ["build", "main", "time_update"]
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
-
 
 def compose(task: str, overrides: Sequence[str] = ()):
     """The config of ``gpreps-train task=<task> algorithm=gpreps <overrides>``, logger none."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
+
+    from gpreps.cli import CONF_DIR  # the source tree's conf/, or the wheel's gpreps/conf
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         return hydra_compose(

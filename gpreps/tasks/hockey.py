@@ -782,20 +782,17 @@ class HockeyTask(ModelBasedTask):
         if M:  # tracked pucks: the filter blurs velocities around the contact; read them M
             # samples before / after it and extrapolate linearly (Coulomb friction decelerates
             # a free puck uniformly) back to the contact
-            last = torch.full_like(after, T)
-
             def vel(x, i):
                 return at(x, i.clamp(0, T))[:, 2:]
 
-            for x, i, sign, out in ((shooter, k, -1, s0), (target, k, -1, g0)):
+            for x, i, sign, out in (
+                (shooter, k, -1, s0),
+                (target, k, -1, g0),
+                (shooter, after, 1, s1),
+                (target, after, 1, g1),
+            ):
                 a, b = vel(x, i + sign * M), vel(x, i + sign * 2 * M)
                 out[:, 2:] = a + (a - b)
-            for x, out in ((shooter, s1), (target, g1)):
-                a, b = (
-                    vel(x, torch.minimum(after + M, last)),
-                    vel(x, torch.minimum(after + 2 * M, last)),
-                )
-                out[:, 2:] = a - (b - a)
         p, v = s0[:, :2] - g0[:, :2], s0[:, 2:] - g0[:, 2:]
         t, _ = self._touch(p, v, self.control_dt)
         touch = p + t[:, None] * v
