@@ -82,18 +82,29 @@ def test_expected_cost_gradient_equals_finite_differences(cost):
     omega = (3.0 * torch.randn(task.omega_dim, generator=g, dtype=DT)).requires_grad_(True)
     J = model.expected_cost(omega, cost)
     (grad,) = torch.autograd.grad(J, omega)
-    # the prediction's round-off (~1e-7 of J: K + sn2 I is ill-conditioned at the noise floor)
-    # dominates central differences below h ~ 1e-2
-    h = 1e-2
-    for i in torch.randperm(task.omega_dim, generator=g)[:8].tolist():
-        e = torch.zeros_like(omega)
-        e[i] = h
+    # The tolerance is what finite differences can promise, not what one CPU happens to give.
+    # The prediction's round-off is eps ~ 2e-7 of J (K + sn2 I is ill-conditioned at the noise
+    # floor, and the BLAS decides the last bits), so a central difference with step h carries a
+    # round-off error of ~eps |J| / h. Its truncation error (h^2 f'''(x) / 6) is removed by
+    # Richardson extrapolation over h and h / 2, which leaves O(h^4) and ~3 eps |J| / h. Along
+    # random unit directions v with h = 0.05, EPS = 1e-6 (5x the round-off measured here) and a
+    # factor 10, the bound is 10 * 1e-6 * |J| / 0.025: under 1% of |grad| here (asserted), so a
+    # wrong term in the gradient fails.
+    EPS, h = 1e-6, 0.05
+
+    def central(v, step):
         with torch.no_grad():
-            fd = (model.expected_cost(omega + e, cost) - model.expected_cost(omega - e, cost)) / (
-                2 * h
-            )
-        # relative to the gradient's scale: entries near 0 are limited by the round-off
-        assert abs(float(fd) - float(grad[i])) <= 1e-3 * float(grad.abs().max()), i
+            up = model.expected_cost(omega + step * v, cost)
+            down = model.expected_cost(omega - step * v, cost)
+        return float(up - down) / (2 * step)
+
+    tol = 10 * EPS * abs(float(J)) / (h / 2)
+    assert tol < 0.01 * float(grad.norm()), (tol, float(grad.norm()))
+    for _ in range(6):
+        v = torch.randn(task.omega_dim, generator=g, dtype=DT)
+        v = v / v.norm()
+        richardson = (4 * central(v, h / 2) - central(v, h)) / 3
+        assert abs(richardson - float(grad @ v)) <= tol, (richardson, float(grad @ v), tol)
 
 
 def test_update_lowers_the_predicted_cost_and_makes_the_controller_deterministic(fitted):
