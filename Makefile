@@ -4,6 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 STAMP  := $(VENV)/.installed
+TORCH_STAMP := $(VENV)/.torch
 # TORCH_INDEX: a wheel index for the torch step alone, e.g. the CPU-only one docker/Dockerfile uses:
 #   make install TORCH_INDEX=https://download.pytorch.org/whl/cpu
 # Empty (the default): torch comes from pip's usual indexes, as before. Set: it is that step's
@@ -15,16 +16,23 @@ STAMP  := $(VENV)/.installed
 TORCH_INDEX ?=
 TORCH_INDEX_OPT = $(if $(strip $(TORCH_INDEX)), --index-url $(strip $(TORCH_INDEX)))
 
-.PHONY: install run test test-slow lint format clean
+.PHONY: install torch run test test-slow lint format clean
 
 install: $(STAMP)
 
-# torch is pinned (constraints.txt) to the CPU build on the dev/CI machines' disk; on another
-# machine the same version from PyPI may be a CUDA build: TORCH_INDEX (above) picks the CPU one.
-$(STAMP): pyproject.toml constraints.txt
+# `make torch`: the .venv with pip and torch alone (docker/Dockerfile's dependency layer, which
+# a code edit does not rebuild); `make install` runs it first. constraints.txt pins torch's
+# version (2.13.0; on the dev/CI machines a local CPU wheel) and pip's; on another machine the
+# same torch from PyPI may be a CUDA build: TORCH_INDEX (above) picks the CPU one.
+torch: $(TORCH_STAMP)
+
+$(TORCH_STAMP): constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install --quiet --upgrade pip
+	$(PIP) install --quiet -c constraints.txt --upgrade pip
 	$(PIP) install --quiet$(TORCH_INDEX_OPT) -c constraints.txt torch==2.13.0
+	touch $(TORCH_STAMP)
+
+$(STAMP): $(TORCH_STAMP) pyproject.toml constraints.txt
 	$(PIP) install --quiet -c constraints.txt -e ".[test]"
 	touch $(STAMP)
 

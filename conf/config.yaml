@@ -19,8 +19,9 @@ trainer:
   progress_every_s: 60         # many real episodes or seconds, whichever comes first
   figure_every: 10       # TensorBoard: the task's figure of the policy every this many updates
                          # (0: only the final one, final.png)
-  num_threads: null      # torch intra-op threads (null: torch's default); results repeat exactly
-                         # only for the same thread count (round-off grows over the updates)
+  num_threads: 1         # torch intra-op threads (null: torch's default, one per core); one per
+                         # run never loses to oversubscription on a shared machine (README:
+                         # "Threads"); results repeat exactly only for the same thread count
 
 hydra:
   output_subdir: null        # gpreps-train writes .hydra/ itself, once, after checking a resumed run

@@ -107,13 +107,14 @@ def value_at(rows: list[dict], episode: float, key: str) -> float:
 
 
 def seed_reach(
-    rows: list[dict], threshold: float, no_falls: bool, key: str = "eval_error"
+    rows: list[dict], threshold: float, zero: list[str] = (), key: str = "eval_error"
 ) -> float:
-    """First episode where this seed's ``key`` (eval error) <= threshold (and no falls)."""
+    """First episode where this seed's ``key`` (eval error) <= threshold with every rate in
+    ``zero`` (e.g. ``eval_fell_rate``) at 0."""
     for r in rows:
         if key not in r:
             continue
-        if r[key] <= threshold and (not no_falls or r.get("eval_fell_rate", 0.0) == 0):
+        if r[key] <= threshold and all(r.get(z, 0.0) == 0 for z in zero):
             return r["episode"]
     return float("nan")
 
@@ -142,6 +143,13 @@ def main(argv: list[str] | None = None) -> None:
         "--reward-thresholds", type=float, nargs="*", default=[], help="mean eval reward levels"
     )
     p.add_argument("--no-falls", action="store_true", help="thresholds need fall rate 0")
+    p.add_argument(
+        "--zero",
+        action="append",
+        default=[],
+        metavar="FLAG",
+        help="thresholds need eval_<FLAG>_rate 0 too (repeatable; e.g. --zero limits)",
+    )
     p.add_argument("--best-achievable", type=Path, help="per-target CSV with error, reward")
     p.add_argument(
         "--error-keys",
@@ -195,7 +203,7 @@ def main(argv: list[str] | None = None) -> None:
     import matplotlib.pyplot as plt
 
     keys = ["eval_reward", "eval_error"]
-    for rate in ("eval_fell_rate", "eval_hit_rate"):
+    for rate in ("eval_limits_rate", "eval_fell_rate", "eval_hit_rate"):
         if any(rate in r for seeds in runs.values() for rows in seeds for r in rows):
             keys.append(rate)
     fig, axes = plt.subplots(1, len(keys), figsize=(5.5 * len(keys), 4))
@@ -250,27 +258,38 @@ def main(argv: list[str] | None = None) -> None:
             print(f"  {algo}: " + "; ".join(hits))
     if a.at:
         print()
-        cols = " | ".join(f"reward @ {e:.0f} | error @ {e:.0f} (m) | fell @ {e:.0f}" for e in a.at)
+        flags = [
+            k
+            for k in ("limits", "fell")
+            if any(f"eval_{k}_rate" in r for seeds in runs.values() for rows in seeds for r in rows)
+        ]
+        cols = " | ".join(
+            f"reward @ {e:.0f} | error @ {e:.0f} (m)" + "".join(f" | {k} @ {e:.0f}" for k in flags)
+            for e in a.at
+        )
         print(f"| algorithm | {cols} |")
-        print("|" + " --- |" * (1 + 3 * len(a.at)))
+        print("|" + " --- |" * (1 + (2 + len(flags)) * len(a.at)))
         for algo, seeds in sorted(runs.items()):
             cells = []
             for e in a.at:
                 rm, rs = mean_std([value_at(rows, e, "eval_reward") for rows in seeds])
                 em, es = mean_std([value_at(rows, e, "eval_error") for rows in seeds])
-                fm, _ = mean_std([value_at(rows, e, "eval_fell_rate") for rows in seeds])
-                cells += [f"{rm:.2f} +- {rs:.2f}", f"{em:.3f} +- {es:.3f}", f"{fm:.2f}"]
+                cells += [f"{rm:.2f} +- {rs:.2f}", f"{em:.3f} +- {es:.3f}"]
+                for k in flags:
+                    fm, _ = mean_std([value_at(rows, e, f"eval_{k}_rate") for rows in seeds])
+                    cells.append(f"{fm:.2f}")
             print(f"| {algo} | " + " | ".join(cells) + " |")
-    if a.no_falls or a.at:
+    zero = (["eval_fell_rate"] if a.no_falls else []) + [f"eval_{f}_rate" for f in a.zero]
+    if zero or a.at:
         print()
-        cond = " with no falls" if a.no_falls else ""
+        cond = f" with {' and '.join(z[5:-5] + ' rate 0' for z in zero)}" if zero else ""
         for key in a.error_keys:
             print(f"Per seed, real episodes until {key} <= threshold{cond}")
             print("(median [min, max], seeds that got there; final value mean +- std):")
             for algo, seeds in sorted(runs.items()):
                 parts = []
                 for t in a.thresholds:
-                    reach = [seed_reach(r, t, a.no_falls, key) for r in seeds]
+                    reach = [seed_reach(r, t, zero, key) for r in seeds]
                     reach = sorted(x for x in reach if not math.isnan(x))
                     if reach:
                         got = f"({len(reach)}/{len(seeds)})"

@@ -20,7 +20,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from gpreps.plots import throwing_motion_figure
+from gpreps.tasks.figures import throwing_motion_figure
 from gpreps.tasks.throwing import landing_x
 from gpreps.trainer import load_policy
 
@@ -42,10 +42,13 @@ def main(argv: list[str] | None = None) -> None:
         cop = task.cop_excess(out).amax(-1)
         balance = task.balance_excess(out).amax(-1)
         x = landing_x(out["ball"])
+        limits = task.metrics(out, grid)["limit_violation"]
         print(
             f"{run.name}: lands at {float(x.min()):.2f} .. {float(x.max()):.2f} m; beyond the "
             f"foot: {task.balance} up to {float(balance.min()):.3f} .. {float(balance.max()):.3f}"
-            f" m, CoP up to {float(cop.min()):.3f} .. {float(cop.max()):.3f} m"
+            f" m, CoP up to {float(cop.min()):.3f} .. {float(cop.max()):.3f} m; joint limits "
+            f"violated on {int((limits > 0).sum())}/{len(grid)} targets (sum f_c up to "
+            f"{float(limits.max()):.3f})"
         )
     run = a.run_dir[0]
     if a.out is None:

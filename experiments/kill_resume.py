@@ -1,6 +1,6 @@
 """Fault injection: SIGKILL a training run at random moments, resume it, compare.
 
-    python experiments/kill_resume.py --kills 20 --workdir /tmp/kill
+    python experiments/kill_resume.py --kills 20 --workdir outputs/kill_resume
 
 1. runs ``gpreps-train`` uninterrupted into ``<workdir>/reference``;
 2. starts the same command into ``<workdir>/killed`` and SIGKILLs it at a random moment of work,

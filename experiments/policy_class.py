@@ -27,7 +27,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from gpreps.cli import CONF_DIR
+from gpreps.config import CONF_DIR
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT_OMEGAS = {"throwing": ROOT / "experiments/results/throwing_oracle_omegas.pt"}

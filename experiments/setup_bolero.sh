@@ -3,17 +3,19 @@
 #   python -m gpreps.bench.contextual --bolero DEST --learners bolero-creps bolero-ccmaes
 # bolero is only a reference to compare against, NOT a dependency of gpreps.
 #
-# usage: experiments/setup_bolero.sh SOURCE [DEST=/tmp/bolero]
+# usage: experiments/setup_bolero.sh SOURCE [DEST=outputs/bolero]  (DEST: default in this repo's
+#        git-ignored outputs/)
 #   SOURCE: a bolero source tree (copied), a git directory, bare or not (its HEAD is
-#           exported), or a git URL (cloned: the one fetch not through pip, only if you pass one).
+#           exported), or a git URL such as https://github.com/rock-learning/bolero (cloned: the
+#           one fetch not through pip, only if you pass one).
 # Then: installs bolero.optimizer's deps (numpy, scipy, scikit-learn, pyyaml) and cython into
 # .venv, pinned by constraints.txt; cythonises and compiles in place only
 # bolero/utils/_ranking_svm.pyx, the one extension `import bolero.optimizer` needs (bolero's
 # full `setup.py build_ext` fails in a plain venv); checks the import.
 set -euo pipefail
-src=${1:?usage: $0 SOURCE [DEST=/tmp/bolero]}
-dest=${2:-/tmp/bolero}
+src=${1:?usage: $0 SOURCE [DEST=outputs/bolero]}
 repo=$(cd "$(dirname "$0")/.." && pwd)
+dest=${2:-$repo/outputs/bolero}
 py=$repo/.venv/bin/python
 [ -e "$dest" ] && { echo "$dest exists; remove it or pick another DEST" >&2; exit 1; }
 

@@ -22,7 +22,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-from gpreps.cli import CONF_DIR
+from gpreps.config import CONF_DIR
 from gpreps.tasks.throwing import landing_x
 
 
@@ -43,12 +43,12 @@ def exploration(std: float, n: int = 200) -> None:
     out = task.simulate(contexts, omegas)
     q = torch.tensor([0.05, 0.25, 0.5, 0.75, 0.95], dtype=torch.float64)
     x = torch.nanquantile(landing_x(out["ball"]), q)
-    bal = terms(task, out, contexts)["balance"].median()
+    bal = terms(task, out, contexts)["penalty"].median()
     track = (out["q"] - task.desired(omegas)[0]).abs().amax(-2).median(0).values
     ankle = out["u"][..., 0].abs() >= task.torque_limit[0] * (1 - 1e-9)
     print(
         f"initial_weight_std {std}: landing x 5/25/50/75/95% {[round(v, 2) for v in x.tolist()]}"
-        f" m, median balance penalty {bal:.0f}, worst tracking error per joint (median) "
+        f" m, median penalty ({task.penalty}) {bal:.0f}, worst tracking error per joint (median) "
         f"{[round(v, 2) for v in track.tolist()]} rad, ankle at its torque limit on "
         f"{float(ankle.double().mean()):.0%} of the steps"
     )

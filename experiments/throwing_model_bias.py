@@ -5,8 +5,9 @@
 
 Refits the run's forward-model graph on all its stored episodes (as the next update would),
 then, for the policy mean on the task's evaluation grid, prints the reward, target error,
-landing x and balance penalty predicted through the graph (L sampled trajectories each, the
-run's ``sample_scale`` and also 0 = mean propagation for the dynamics) beside the simulator's.
+landing x and penalty (the task's f_c term) predicted through the graph (L sampled trajectories
+each, the run's ``sample_scale`` and also 0 = mean propagation for the dynamics) beside the
+simulator's, with the correlation over the grid of predicted and true reward and penalty.
 ``--set KEY=VALUE`` changes the run's composed config first (a YAML value), e.g. to refit the
 dynamics GP with more pseudo inputs. Nothing in RUN_DIR is written (logger off; the trainer is
 only built, never run).
@@ -15,11 +16,12 @@ only built, never run).
 from __future__ import annotations
 
 import argparse
+from math import nan
 
 import torch
 from omegaconf import OmegaConf
 
-from gpreps.cli import build_trainer
+from gpreps.config import build_trainer
 from gpreps.data import stack_outcomes
 from gpreps.tasks.throwing import landing_x
 
@@ -52,11 +54,11 @@ def main(argv=None) -> None:
     cl = c[:, None].expand(-1, L, -1)
     print(f"{a.run_dir}: {len(episodes)} episodes, policy mean on {len(c)} grid targets")
     x = landing_x(true["ball"])
-    pen_true = task.reward_terms(true, c)["balance"].mean()
+    pen_true = task.reward_terms(true, c)["penalty"].mean()
     print(
         f"  simulator: reward {float(task.reward(true, c).mean()):.2f}, error "
         f"{float(task.error(true, c).mean()):.2f} m, landing x {float(x.min()):.2f} .. "
-        f"{float(x.max()):.2f} m, balance penalty {float(pen_true):.2f}"
+        f"{float(x.max()):.2f} m, penalty ({task.penalty}) {float(pen_true):.2f}"
     )
     dyn = source.graph["dynamics"]
     for scale in (dyn.sample_scale, 0.0):
@@ -68,12 +70,16 @@ def main(argv=None) -> None:
         reward = task.reward(p, cl).mean(-1)
         corr = float(torch.corrcoef(torch.stack([reward, task.reward(true, c)]))[0, 1])
         dx = landing_x(p["ball"]).nanmean(-1) - landing_x(true["ball"])
-        pen = task.reward_terms(p, cl)["balance"].mean(-1)
+        pen = task.reward_terms(p, cl)["penalty"].mean(-1)
+        pen_true_grid = task.reward_terms(true, c)["penalty"]
+        both = torch.stack([pen, pen_true_grid])
+        pen_corr = float(torch.corrcoef(both)[0, 1]) if bool((both.std(-1) > 0).all()) else nan
         err = float(task.error(p, cl).mean())
         print(
             f"  model (dynamics sample_scale {scale}): reward {float(reward.mean()):.2f} (corr "
             f"with the simulator's over the grid {corr:.2f}), error {err:.2f} m, landing x off "
-            f"by {float(dx.abs().mean()):.2f} m, balance penalty {float(pen.mean()):.2f}"
+            f"by {float(dx.abs().mean()):.2f} m, penalty {float(pen.mean()):.2f} (corr "
+            f"{pen_corr:.2f}; nan: one side constant)"
         )
 
 

@@ -13,8 +13,10 @@ Two phases:
 1. Seeding (``--slsqp-iters``, :func:`slsqp_seed`): per target, near targets first, each
    warm-started from the nearest one solved, SLSQP on the *desired* trajectory of the DMP
    (perfect tracking: CoP from the rigid-body model along it, the ball released from the
-   desired hand state, torques = its inverse dynamics). It minimises error + c2 energy subject
-   to the CoP inside the foot shrunk by ``--surrogate-margin`` and the torques within
+   desired hand state, torques = its inverse dynamics). It minimises the error (+ the small
+   torque term) subject to the task's penalty held at zero with a margin (the desired joint
+   angles and speeds inside the limits shrunk by ``--surrogate-limit-margin``, or for a balance
+   penalty the CoP inside the foot shrunk by ``--surrogate-margin``) and the torques within
    ``--torque-margin`` x the limits. The DMP is linear in its weights (start and goal upright),
    so one evaluation is one batched inverse-dynamics call, about 20x cheaper than a simulation,
    and the forward-difference Jacobian is one batched call of 41. This finds the coordinated
@@ -24,9 +26,10 @@ Two phases:
 2. CMA-ES on the true simulator (``task.simulate``, ``--generations``), started from the best
    throw per target. The reported numbers are the simulator's.
 
-Objective (minimised, Deb's feasibility rule): a throw whose balance point (the task's
-``balance`` measure on the simulator; the CoP in phase 1's model) stays inside the foot shrunk by
-``--margin`` m at each end (and, in phase 1, whose torques stay inside the limits) is feasible
+Objective (minimised, Deb's feasibility rule): a throw whose penalty is zero with a margin (the
+joint angles and speeds inside the limits shrunk by ``--limit-margin``, or for a balance penalty
+the balance point inside the foot shrunk by ``--margin`` m at each end; in phase 1, also the
+torques inside the limits) is feasible
 and scores ``-reward``; every infeasible throw ranks below every feasible one, by its summed
 margin violation (m per step). The margin keeps the optimum strictly inside the foot: the task's
 own penalty is quadratic and flat at the border, so without it CMA-ES ends on throws that touch
@@ -38,7 +41,7 @@ throw per target (best = no fall first, then the highest reward), re-simulated a
     .venv/bin/python experiments/throwing_oracle.py --init-omegas run1.pt --slsqp-iters 0 \
         --generations 250 --seed 1 --out experiments/results/throwing_oracle.csv
 
-(the run in ``experiments/results/throwing_oracle.md``: 27 min on 2 shared cores; a target
+(the runs in ``experiments/results/throwing_oracle.md``: 14 min on one core; a target
 given by ``--init-omegas`` keeps its throw and skips phase 1).
 
 ``--targets 0,4,24`` runs a subset of the grid (indices into ``eval_contexts()``);
@@ -60,7 +63,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 from scipy.optimize import minimize
 
-from gpreps.cli import CONF_DIR
+from gpreps.config import CONF_DIR
 
 
 def build_task(overrides: list[str]):
@@ -111,9 +114,11 @@ class Surrogate:
 
 def slsqp_seed(surrogate, target, z0, scale, omega0, a):
     """Phase 1 for one target: SLSQP over the 40 weights (release time fixed by ``z0``) on the
-    perfect-tracking model: minimise error + c2 energy subject to the CoP inside the foot shrunk
-    by ``--surrogate-margin`` (as ``tau_base - x F_y`` inequalities, which also keep
-    ``F_y > 0``) and the inverse-dynamics torques inside ``--torque-margin`` x the limits.
+    perfect-tracking model: minimise error + (c3 / c1) sum u^T u subject to, for the
+    ``joint_limits`` penalty, the desired (q, qd) inside the limits shrunk by
+    ``--surrogate-limit-margin`` (rad, rad/s), for a balance penalty the CoP inside the foot
+    shrunk by ``--surrogate-margin`` (as ``tau_base - x F_y`` inequalities, which also keep
+    ``F_y > 0``), and the inverse-dynamics torques inside ``--torque-margin`` x the limits.
     Jacobians by forward differences, all 41 points in one batched call. Returns ``z (W,)``."""
     task = surrogate.task
     mg = task.chain.total_mass * task.gravity
@@ -126,17 +131,15 @@ def slsqp_seed(surrogate, target, z0, scale, omega0, a):
         omegas = torch.from_numpy(omega0) + torch.from_numpy(scale) * Zt
         outcome, u, (_, fy, tau) = surrogate.evaluate(omegas)
         err = task.error(outcome, target.expand(len(Z), 2))
-        f = err + task.energy_cost * task.energy(outcome)
+        f = err + task.torque_cost / task.error_weight * task.energy(outcome)
         ulim = a.torque_margin * lim
-        c = torch.cat(
-            [
-                (toe * fy - tau) / mg,
-                (tau + heel * fy) / mg,
-                (1 - u / ulim).flatten(1),
-                (1 + u / ulim).flatten(1),
-            ],
-            -1,
-        )
+        if task.penalty == "joint_limits":  # the desired (q, qd) inside the shrunk limits
+            x = torch.cat([outcome["q"][:, 1:], outcome["qd"][:, 1:]], -1)
+            shrink = a.surrogate_limit_margin
+            keep = [(task.x_upper - shrink - x).flatten(1), (x - task.x_lower - shrink).flatten(1)]
+        else:  # the CoP inside the shrunk foot
+            keep = [(toe * fy - tau) / mg, (tau + heel * fy) / mg]
+        c = torch.cat([*keep, (1 - u / ulim).flatten(1), (1 + u / ulim).flatten(1)], -1)
         return f.numpy(), c.numpy(), err.numpy()
 
     cache: dict = {}
@@ -162,10 +165,13 @@ def slsqp_seed(surrogate, target, z0, scale, omega0, a):
     return np.concatenate([r.x, [release_z]]), float(err[0]), float(c.min()), int(r.nit)
 
 
-def margin_violation(task, outcome, margin: float) -> torch.Tensor:
-    """``sum_t`` distance (m) of the task's balance point (``task.balance``: CoM, capture point
-    or CoP) outside ``[-heel + margin, toe - margin]``: ``(B,)``."""
-    x = task.balance_point(outcome).clamp(-10.0, 10.0)
+def margin_violation(task, outcome, margin: float, limit_margin: float) -> torch.Tensor:
+    """``(B,)``: for the ``joint_limits`` penalty, ``sum_t`` of the distance (rad, rad/s) of
+    (q, qd) beyond the limits shrunk by ``limit_margin``; for a balance penalty, ``sum_t`` of the
+    distance (m) of the task's balance point outside ``[-heel + margin, toe - margin]``."""
+    if task.penalty == "joint_limits":
+        return task.limit_distance(outcome, limit_margin).sum((-1, -2))
+    x = task.balance_point(outcome, task.penalty).clamp(-10.0, 10.0)
     out = torch.relu(x - (task.toe - margin)) + torch.relu((-task.heel + margin) - x)
     return out.sum(-1)
 
@@ -201,7 +207,7 @@ class Oracle:
         # the throws to beat: the best so far, scored by this phase's evaluator
         outcome, extra = evaluate(self.to_omega(self.best_z), self.targets)
         task = self.task
-        violation = task.balance_violation(outcome)
+        violation = task.penalty_violation(outcome)
         bad0 = ((violation > 0).any(-1) | (extra > 0)).numpy()
         err0 = task.error(outcome, self.targets).numpy()
         reward0 = task.reward(outcome, self.targets).numpy()
@@ -217,13 +223,13 @@ class Oracle:
             zf = zs.reshape(E * P, D)
             outcome, extra = evaluate(self.to_omega(zf), ctx)
             task = self.task
-            violation = task.balance_violation(outcome)  # (E*P, T)
+            violation = task.penalty_violation(outcome)  # (E*P, T)
             terms = task.reward_terms(outcome, ctx)
-            penalty = terms["balance"] + terms["energy"]
+            penalty = terms["penalty"] + terms["torque"]
             bad = (violation > 0).any(-1) | (extra > 0)
-            mv = (margin_violation(task, outcome, a.margin) + extra).numpy()
+            mv = (margin_violation(task, outcome, a.margin, a.limit_margin) + extra).numpy()
             own_err = task.error(outcome, ctx).numpy()
-            r_own = -own_err - penalty.numpy()
+            r_own = -task.error_weight * own_err - penalty.numpy()
             objective = np.where(mv > 0, 1e3 + mv, -r_own)
             objective = np.where(np.isfinite(objective), objective, 1e12)
             # every target's score of the feasible throws (the others rank last anyway)
@@ -234,7 +240,7 @@ class Oracle:
                 sub = {k: v[ok] for k, v in outcome.items()}
                 err = cross_error(task, sub, self.targets)  # (E, n_ok)
                 error[:, ok.numpy()] = err.numpy()
-                key[:, ok.numpy()] = (-err - penalty[ok]).numpy()
+                key[:, ok.numpy()] = (-task.error_weight * err - penalty[ok]).numpy()
             own_bad = bad.numpy()
             key[own.numpy(), np.arange(E * P)] = np.where(
                 own_bad, -1e9 + r_own, key[own.numpy(), np.arange(E * P)]
@@ -299,6 +305,15 @@ def main(argv=None) -> None:
     ap.add_argument("--start", choices=["initial", "zero"], default="zero")
     ap.add_argument("--margin", type=float, default=0.01, help="m, on the true simulator")
     ap.add_argument("--surrogate-margin", type=float, default=0.02, help="m, in phase 1")
+    ap.add_argument(
+        "--limit-margin", type=float, default=0.02, help="rad, rad/s: joint limits, simulator"
+    )
+    ap.add_argument(
+        "--surrogate-limit-margin",
+        type=float,
+        default=0.05,
+        help="rad, rad/s: joint limits, phase 1",
+    )
     ap.add_argument("--patience", type=int, default=60, help="generations without gain -> restart")
     ap.add_argument("--print-every", type=int, default=10)
     ap.add_argument("--save-omegas", default="", help="write the best omegas (.pt) here")
@@ -338,7 +353,8 @@ def main(argv=None) -> None:
             oms = torch.stack([c[0] for c in cs])
             ctx = targets[e].expand(len(cs), 2)
             out = task.simulate(ctx, oms)
-            key = -1e9 * task.flags(out, ctx)["fell"] + task.reward(out, ctx)
+            bad = (task.penalty_violation(out) > 0).any(-1).to(torch.float64)
+            key = -1e9 * bad + task.reward(out, ctx)
             best = int(key.argmax())
             oracle.best_z[e] = ((oms[best] - omega0) / scale).numpy()
             loaded.add(e)
@@ -404,25 +420,29 @@ def main(argv=None) -> None:
     out = task.simulate(targets, best_omegas)
     err = task.error(out, targets)
     rew = task.reward(out, targets)
-    fell = task.flags(out, targets)["fell"].bool()
+    flags = task.flags(out, targets)
+    fell, limits = flags["fell"].bool(), flags["limits"].bool()
     rows = []
-    print("target_x target_y  error(m)  fell  reward  evaluations")
+    print("target_x target_y  error(m)  limits  fell  reward  evaluations")
     for e in range(len(idx)):
         row = dict(
             target_x=float(targets[e, 0]),
             target_y=float(targets[e, 1]),
             error=float(err[e]),
+            limits=int(limits[e]),
             fell=int(fell[e]),
             reward=float(rew[e]),
             evaluations=oracle.evaluations["simulator"][e],
         )
         rows.append(row)
         print(
-            f"{row['target_x']:8.2f} {row['target_y']:8.2f}  {row['error']:8.4f}  {row['fell']:4d}"
+            f"{row['target_x']:8.2f} {row['target_y']:8.2f}  {row['error']:8.4f}  "
+            f"{row['limits']:6d}  {row['fell']:4d}"
             f"  {row['reward']:7.3f}  {row['evaluations']}"
         )
     print(
-        f"mean error {err.mean():.4f} m, max {err.max():.4f} m, falls {int(fell.sum())}/{len(idx)},"
+        f"mean error {err.mean():.4f} m, max {err.max():.4f} m, limit violations "
+        f"{int(limits.sum())}/{len(idx)}, CoM falls {int(fell.sum())}/{len(idx)},"
         f" {sum(oracle.evaluations['simulator'])} simulator and "
         f"{sum(oracle.evaluations['surrogate'])} surrogate evaluations, {wall:.0f} s"
     )

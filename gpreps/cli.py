@@ -1,224 +1,65 @@
 """Command-line entry points: ``gpreps-train`` (Hydra) and ``gpreps-eval``.
 
-The config is ``conf/`` at the top of the checkout (editable install) or ``gpreps/conf/`` in a
-wheel (:data:`CONF_DIR`); a user's own tasks add their folder with ``--config-dir`` (see
-docs/own_task.md). Errors a user can make (a bad value, a missing forward-model YAML, a task
-``_target_`` that cannot be imported) end the command with one ``gpreps: error: ...`` line.
+This module parses the command line and reports; what it runs is composed in
+:mod:`gpreps.config` (:data:`~gpreps.config.CONF_DIR`, the config checks,
+:func:`~gpreps.config.build_trainer`, the resume guard, run loading), which the benchmarks,
+the experiments' scripts and the tests use too. Errors a user can make (a bad value, a missing
+forward-model YAML, a task ``_target_`` that cannot be imported) end the command with one
+``gpreps: error: ...`` line.
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
-import datetime
-import importlib
-import json
-import logging
 import math
-import re
-import subprocess
+import os
 import sys
-from importlib import metadata
 from pathlib import Path
 
 import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
-from hydra.errors import InstantiationException
-from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from gpreps.config import (
+    CONF_DIR,
+    build_trainer,
+    check_run_dir,
+    guard_resume,
+    in_multirun,
+    load_run_task,
+    record_invocation,
+)
 from gpreps.data import atomic_write
-from gpreps.errors import ConfigError, GPREPSError, ShapeError, check_positive
-from gpreps.loggers import flatten, flatten_config
-from gpreps.trainer import Trainer, derive_generator, load_policy
-
-log = logging.getLogger(__name__)
+from gpreps.errors import ConfigError, GPREPSError, ShapeError
+from gpreps.loggers import flatten_config
+from gpreps.trainer import derive_generator, load_policy
 
 
-def _find_conf_dir() -> str:
-    """``gpreps/conf`` of a wheel install, else the checkout's top-level ``conf/`` (editable)."""
-    package = Path(__file__).resolve().parent
-    for d in (package / "conf", package.parent / "conf"):
-        if (d / "config.yaml").is_file():
-            return str(d)
-    raise FileNotFoundError(f"gpreps' conf/config.yaml is neither in {package} nor beside it")
+def run_hparams(cfg: DictConfig) -> dict:
+    """The HParams table's columns for this run: what defines it, not the whole config (which
+    TensorBoard shows as text): ``task``, ``algorithm``, ``seed``, each key the command line
+    set (its composed value), and ``run``, the overrides in one string, which tells the jobs of a
+    sweep apart."""
+    hc = HydraConfig.get()
+    choices = hc.runtime.choices
+    flat = flatten_config(cfg)
+    out = {"task": str(choices.get("task")), "algorithm": str(choices.get("algorithm"))}
+    out["seed"] = cfg.seed
+    overrides = [o for o in hc.overrides.task if not o.startswith("hydra.")]
+    for o in overrides:
+        key = o.split("=", 1)[0].lstrip("+~")
+        if key in flat:
+            out[key] = flat[key]
+    out["run"] = " ".join(overrides) or "(defaults)"
+    return out
 
 
-#: the directory of ``config.yaml`` and its groups (task/, algorithm/, model/, logger/, ...)
-CONF_DIR = _find_conf_dir()
-
-
-def _one_line(text: str) -> str:
-    """A Hydra/OmegaConf message on one line (its ``full_key`` line and env-var hint dropped)."""
-    text = str(text).replace(", set env var HYDRA_FULL_ERROR=1 to see chained exception.", "")
-    lines = [s.strip() for s in text.splitlines()]
-    return " ".join(s for s in lines if s and not s.startswith("full_key:"))
-
-
-def _import_failure(target, e: InstantiationException) -> str:
-    """Why Hydra could not locate ``target``: the module that is missing, or the name the
-    module lacks."""
-    module, _, name = str(target).rpartition(".")
-    try:
-        found = importlib.import_module(module) if module else None
-    except Exception as exc:  # the module (or one it imports) is missing or broken
-        return f"{_one_line(exc)} (is its module installed, or its folder on PYTHONPATH?)"
-    if found is not None and not hasattr(found, name):
-        return f"module {module!r} ({getattr(found, '__file__', '?')}) has no {name!r}"
-    root = e
-    while root.__cause__ is not None:
-        root = root.__cause__
-    return _one_line(root)
-
-
-def _build(node: DictConfig, key: str, **kwargs):
-    """``instantiate`` that surfaces gpreps' own errors (naming the config key) unwrapped, and
-    any other failure as a one-line ConfigError (a ``_target_`` that cannot be imported names
-    the module that is missing)."""
-    try:
-        return instantiate(node, **kwargs)
-    except InstantiationException as e:
-        cause = e.__cause__
-        while cause is not None and not isinstance(cause, GPREPSError):
-            cause = cause.__cause__
-        if cause is not None:
-            raise type(cause)(f"{key}: {_one_line(cause)}") from e
-        if isinstance(e.__cause__, ImportError):  # Hydra could not locate the _target_
-            target = node.get("_target_") if isinstance(node, DictConfig) else None
-            raise ConfigError(
-                f"{key}._target_={target!r} cannot be imported: {_import_failure(target, e)}"
-            ) from e
-        raise ConfigError(f"{key}: {_one_line(e)}") from e
-
-
-_MODEL_REF = re.compile(r"\$\{\s*model\b")
-
-
-def _references_model(node) -> bool:
-    """Whether an (unresolved) config subtree interpolates ``${model}`` (e.g. ModelRollouts)."""
-    if isinstance(node, dict):
-        return any(_references_model(v) for v in node.values())
-    if isinstance(node, list):
-        return any(_references_model(v) for v in node)
-    return isinstance(node, str) and bool(_MODEL_REF.search(node))
-
-
-def _model_choice(cfg: DictConfig) -> tuple[str | None, bool, str | None]:
-    """(the model group's choice, whether the command line named it, the algorithm's choice),
-    from the Hydra config of the run (or ``cfg.hydra`` of a ``compose(return_hydra_config=True)``);
-    ``(None, False, None)`` where neither is there."""
-    try:
-        hydra_cfg = HydraConfig.get()
-    except ValueError:
-        hydra_cfg = cfg.get("hydra")
-    if hydra_cfg is None:
-        return None, False, None
-    choices = hydra_cfg.runtime.choices
-    given = any(
-        re.fullmatch(r"[~+]*model(@[^=]*)?(=.*)?", str(o)) for o in hydra_cfg.overrides.task
-    )
-    return choices.get("model"), given, choices.get("algorithm")
-
-
-def check_model_config(cfg: DictConfig) -> None:
-    """One-line ConfigError where the algorithm needs a forward-model graph (``${model}``) and
-    the config has none, or where ``model=<name>`` was given and ``conf/model/<name>.yaml`` was
-    not found. The model group is optional (``conf/config.yaml``): model-free algorithms run
-    for a task without a model YAML."""
-    if cfg.get("model") is not None:
-        return
-    choice, given, algorithm = _model_choice(cfg)
-    needs = _references_model(OmegaConf.to_container(cfg.algorithm, resolve=False))
-    if not (needs or (given and choice is not None)):
-        return
-    who = f"algorithm={algorithm}" if algorithm else "the algorithm"
-    if choice is None and given:  # model=null / ~model
-        raise ConfigError(
-            f"{who} samples from a forward model but model=null removed it; pick one with "
-            "model=<name> (conf/model/<name>.yaml)"
-        )
-    where = f"conf/model/{choice}.yaml" if choice else "conf/model/<task>.yaml"
-    if needs:
-        raise ConfigError(
-            f"{who} samples from a forward model, but {where} is not on the config search path "
-            "(add it to your --config-dir folder, or pick a graph with model=<name>)"
-        )
-    raise ConfigError(f"model={choice}: {where} is not on the config search path")
-
-
-def _int_value(key: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(f"{key}={value!r} must be an integer")
-    return value
-
-
-def check_schedule(cfg: DictConfig) -> None:
-    """The seed and the schedule of real episodes, each error naming the key the user sets."""
-    _int_value("seed", cfg.seed)
-    algo, t = cfg.algorithm, cfg.trainer
-    for key in ("initial_episodes", "episodes_per_update"):
-        check_positive(f"algorithm.{key}", _int_value(f"algorithm.{key}", algo[key]))
-    raw = OmegaConf.to_container(t, resolve=False).get("max_episodes")
-    budget = "algorithm.max_episodes" if _MAX_REF.search(str(raw)) else "trainer.max_episodes"
-    check_positive(budget, _int_value(budget, t.max_episodes))
-    if algo.initial_episodes > t.max_episodes:
-        raise ConfigError(
-            f"algorithm.initial_episodes={algo.initial_episodes} exceeds the budget "
-            f"{budget}={t.max_episodes}"
-        )
-
-
-_MAX_REF = re.compile(r"\$\{\s*algorithm\.max_episodes\s*\}")
-
-
-def build_trainer(cfg: DictConfig, run_dir: str | Path) -> Trainer:
-    """Instantiate every component of ``cfg`` and wire them into a Trainer (no episode runs)."""
-    check_model_config(cfg)
-    task = _build(cfg.task, "task")
-    algo = cfg.algorithm
-    learner = _build(algo.learner, "algorithm.learner")
-    source = _build(algo.source, "algorithm.source")
-    logger = _build(cfg.logger, "logger", run_dir=str(run_dir))
-    t = cfg.trainer
-    check_schedule(cfg)
-    threads = t.get("num_threads")
-    if threads is not None:  # process-wide: runs repeat exactly only for the same thread count
-        if isinstance(threads, bool) or not isinstance(threads, int):
-            raise ConfigError(f"trainer.num_threads={threads!r} must be an int >= 1 or null")
-        check_positive("trainer.num_threads", threads)
-        torch.set_num_threads(int(threads))
-    return Trainer(
-        task=task,
-        learner=learner,
-        source=source,
-        run_dir=run_dir,
-        seed=int(cfg.seed),
-        max_episodes=int(t.max_episodes),
-        initial_episodes=int(algo.initial_episodes),
-        episodes_per_update=int(algo.episodes_per_update),
-        eval_every=int(t.eval_every),
-        logger=logger,
-        progress=bool(t.progress),
-        progress_label=_job_label(),
-        progress_every_episodes=int(t.get("progress_every_episodes", 50)),
-        progress_every_s=float(t.get("progress_every_s", 60.0)),
-        figure_every=int(t.get("figure_every", 10)),
-    )
-
-
-def _job_label() -> str:
-    """In a sweep, which job a progress line belongs to (``<num> <overrides>``), else ''."""
-    try:
-        hc = HydraConfig.get()
-    except ValueError:  # not under Hydra (tests, scripts)
-        return ""
-    if not _multirun():
-        return ""
-    return f"{hc.job.num} {hc.job.override_dirname}".strip()
-
-
-def summary_line(row: dict, run_dir: str | Path) -> str:
+def summary_line(row: dict, run_dir: str | Path, tensorboard: bool = True) -> str:
+    """What gpreps-train prints at the end of a run: the last metrics ``row``'s evaluation,
+    its rates, the wall time, the run directory and (``tensorboard``: the run logs there) the
+    TensorBoard command."""
     parts = [
         f"after {int(row['episode'])} real episodes",
         f"eval reward {row.get('eval_reward', float('nan')):.4g}",
@@ -228,148 +69,36 @@ def summary_line(row: dict, run_dir: str | Path) -> str:
     parts += [f"{k[5:-5]} rate {v:.2f}" for k, v in row.items() if k.endswith("_rate")]
     if "wall_s" in row:
         parts.append(f"wall time {row['wall_s'] / 60:.1f} min")
-    return (
-        "gpreps: "
-        + ", ".join(parts)
-        + f"\n  run dir: {run_dir}\n  TensorBoard: tensorboard --logdir {Path(run_dir) / 'tb'}"
-    )
-
-
-# -- the run directory's record: the original config, the invocations, the guard -----------
-#: config keys a resumed run may change (they do not change what the run learns); any other
-#: difference from the config the run was started with refuses the resume
-SAFE_TO_CHANGE = (
-    "trainer.max_episodes",
-    "algorithm.max_episodes",
-    "trainer.progress",
-    "trainer.progress_every_episodes",
-    "trainer.progress_every_s",
-    "trainer.num_threads",
-    "trainer.eval_every",
-    "trainer.figure_every",
-    "logger",
-)
-_MISSING = object()
-
-
-def config_differences(old: dict, new: dict) -> tuple[dict, dict]:
-    """``(refused, allowed)``: ``{key: (old, new)}`` of the keys whose value differs between two
-    resolved configs, split by :data:`SAFE_TO_CHANGE`."""
-    fo, fn = flatten(old), flatten(new)
-    refused, allowed = {}, {}
-    for k in sorted(set(fo) | set(fn)):
-        a, b = fo.get(k, _MISSING), fn.get(k, _MISSING)
-        if a == b:
-            continue
-        pair = (None if a is _MISSING else a, None if b is _MISSING else b)
-        safe = any(k == p or k.startswith(p + ".") for p in SAFE_TO_CHANGE)
-        (allowed if safe else refused)[k] = pair
-    return refused, allowed
-
-
-def run_config_path(run_dir: str | Path) -> Path:
-    return Path(run_dir) / ".hydra" / "config.yaml"
-
-
-def guard_resume(cfg: DictConfig, run_dir: str | Path) -> dict:
-    """Refuse (one-line ConfigError, nothing written) to continue the run in ``run_dir`` with a
-    config that differs from the one it was started with in anything that defines the run (the
-    task and its constants, the algorithm, the model, the seed, the schedule); return the
-    differences that are safe (:data:`SAFE_TO_CHANGE`), ``{}`` for a new run."""
-    path = run_config_path(run_dir)
-    if not path.exists():
-        return {}
-    try:
-        old = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
-    except Exception as e:
-        raise ConfigError(f"{path} cannot be read ({_one_line(e)}); use a new run directory") from e
-    refused, allowed = config_differences(old, OmegaConf.to_container(cfg, resolve=True))
-    if refused:
-        rank = {"seed": 0, "task": 1, "algorithm": 2, "model": 3, "trainer": 4}
-
-        def importance(k: str):
-            return (rank.get(k.split(".")[0], 5), not k.endswith("_target_"), k)
-
-        shown = [
-            f"{k} ({refused[k][0]!r} -> {refused[k][1]!r})"
-            for k in sorted(refused, key=importance)[:6]
-        ]
-        more = f" and {len(refused) - 6} more" if len(refused) > 6 else ""
-        raise ConfigError(
-            f"{run_dir} holds a run started with other settings: {', '.join(shown)}{more}; "
-            f"resume it with the settings of {path}, or start a new run (hydra.run.dir=...); "
-            f"only {', '.join(SAFE_TO_CHANGE)} may change"
-        )
-    return allowed
-
-
-def provenance() -> dict:
-    """What made this invocation: versions, the git commit of a checkout, threads, command."""
-    import platform
-
-    import gpreps
-
-    out = {
-        "gpreps": gpreps.__version__,
-        "python": platform.python_version(),
-        "host": platform.node(),
-        "command": list(sys.argv),
-        "torch_threads": torch.get_num_threads(),
-    }
-    for pkg in ("torch", "gpytorch", "pybullet", "hydra-core", "pytorch-kinematics"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = None
-    root = Path(gpreps.__file__).resolve().parent.parent
-    out["git_commit"] = out["git_dirty"] = None
-    if (root / ".git").exists():
-        try:
-            git = ["git", "-C", str(root)]
-            run = dict(capture_output=True, text=True, timeout=10, check=True)
-            out["git_commit"] = subprocess.run([*git, "rev-parse", "HEAD"], **run).stdout.strip()
-            status = subprocess.run([*git, "status", "--porcelain", "--untracked-files=no"], **run)
-            out["git_dirty"] = bool(status.stdout.strip())
-        except (OSError, subprocess.SubprocessError):
-            pass
-    return out
-
-
-def record_invocation(cfg: DictConfig, run_dir: str | Path, changed: dict, **extra) -> None:
-    """Write the run's original config on its first start (``.hydra/config.yaml``, ``hydra.yaml``,
-    ``overrides.yaml``: never overwritten later) and append this invocation to
-    ``.hydra/invocations.jsonl`` (time, overrides, the safe keys it changed, provenance)."""
-    hydra_dir = Path(run_dir) / ".hydra"
-    hydra_dir.mkdir(parents=True, exist_ok=True)
-    hc = HydraConfig.get()
-    overrides = list(hc.overrides.task)
-    if not run_config_path(run_dir).exists():
-        files = {
-            "hydra.yaml": OmegaConf.to_yaml(OmegaConf.create({"hydra": hc})),
-            "overrides.yaml": OmegaConf.to_yaml(OmegaConf.create(overrides)),
-            "config.yaml": OmegaConf.to_yaml(cfg),  # last: its presence marks a started run
-        }
-        for name, text in files.items():
-            atomic_write(hydra_dir / name, lambda f, t=text: f.write(t.encode()))
-    entry = {
-        "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        "overrides": overrides,
-        "changed": {k: list(v) for k, v in changed.items()},
-        **provenance(),
-        **extra,
-    }
-    with open(hydra_dir / "invocations.jsonl", "a") as f:
-        f.write(json.dumps(entry, default=str) + "\n")
-
-
-def _multirun() -> bool:
-    from hydra.types import RunMode
-
-    return HydraConfig.get().mode == RunMode.MULTIRUN
+    tb = f"\n  TensorBoard: tensorboard --logdir {Path(run_dir) / 'tb'}" if tensorboard else ""
+    return "gpreps: " + ", ".join(parts) + f"\n  run dir: {run_dir}" + tb
 
 
 #: in a sweep, a failed job leaves its error here (and the sweep goes on); see SweepSummary
 ERROR_FILE = "error.txt"
+
+
+def _untouched(run_dir: Path) -> bool:
+    """True if ``run_dir`` holds nothing but Hydra's empty job log (``<job>.log``): a folder
+    Hydra just made for this run."""
+    if not run_dir.is_dir():
+        return True
+    return all(
+        p.is_file() and p.suffix == ".log" and p.stat().st_size == 0 for p in run_dir.iterdir()
+    )
+
+
+def _remove_untouched(run_dir: Path) -> None:
+    """Remove a refused new run's folder (if still :func:`_untouched`) and the parents it
+    leaves empty, up to the working directory (``outputs/<task>/<algorithm>/``)."""
+    if not run_dir.is_dir() or not _untouched(run_dir):
+        return
+    for p in run_dir.iterdir():
+        p.unlink()
+    cwd = Path.cwd().resolve()
+    d = run_dir.resolve()
+    while d != cwd and cwd in d.parents and not any(d.iterdir()):
+        d.rmdir()
+        d = d.parent
 
 
 @hydra.main(version_base="1.3", config_path=CONF_DIR, config_name="config")
@@ -379,15 +108,14 @@ def train_job(cfg: DictConfig) -> float:
     In a sweep (``-m``) a job that fails writes its error to ``<job dir>/error.txt`` and returns
     NaN, so the other jobs finish; :class:`SweepSummary` lists the failed jobs at the end."""
     run_dir = HydraConfig.get().runtime.output_dir
-    multirun = _multirun()
+    multirun = in_multirun()
+    fresh = _untouched(Path(run_dir))  # Hydra made it for this run: nothing of ours in it yet
     (Path(run_dir) / ERROR_FILE).unlink(missing_ok=True)  # a previous attempt's (recorded) error
     try:
         changed = guard_resume(cfg, run_dir)
         trainer = build_trainer(cfg, run_dir)
         record_invocation(cfg, run_dir, changed)
-        log_config = getattr(trainer.logger, "log_config", None)  # TensorBoard: text + HParams
-        if log_config is not None:
-            log_config(OmegaConf.to_yaml(cfg, resolve=True), flatten_config(cfg))
+        trainer.logger.log_config(OmegaConf.to_yaml(cfg, resolve=True), run_hparams(cfg))
         row = trainer.run()
     except Exception as e:
         gpreps_error = isinstance(e, GPREPSError)
@@ -402,9 +130,12 @@ def train_job(cfg: DictConfig) -> float:
             return float("nan")
         if not gpreps_error:
             raise
+        if fresh:  # a refused new run leaves nothing behind
+            _remove_untouched(Path(run_dir))
         print(message, file=sys.stderr)
         raise SystemExit(2) from e
-    print(summary_line(row, run_dir))
+    logs_tb = "TensorBoard" in str(cfg.logger.get("_target_", ""))
+    print(summary_line(row, run_dir, tensorboard=logs_tb))
     return float(row.get("eval_reward", float("nan")))
 
 
@@ -444,9 +175,41 @@ def train() -> None:
 
     ``model=null`` (Hydra cannot set a config group to null) is read as ``~model``: no forward
     model, which model-free algorithms do not need (and GPREPS reports in one line).
+
+    Figures (TensorBoard, ``final.png``) are drawn with matplotlib's Agg backend unless
+    ``MPLBACKEND`` names another: a run opens no window.
     """
+    os.environ.setdefault("MPLBACKEND", "Agg")
     sys.argv[1:] = ["~model" if a == "model=null" else a for a in sys.argv[1:]]
+    _check_overrides(sys.argv[1:])
     train_job()
+
+
+def _check_overrides(args: list[str]) -> None:
+    """A plain run's command line (overrides only: no ``-m``, no flags) composed once before
+    Hydra starts, so that a misspelt key or an unknown option is one line and exit 2, like
+    gpreps's own errors (Hydra's own report is several lines and exit 1). Sweeps and flags
+    (``--config-dir``, ``--cfg``, ``-m``, ...) go to Hydra unchecked."""
+    if any(a.startswith("-") for a in args) or any("," in a for a in args):
+        return
+    from hydra import compose, initialize_config_dir
+    from hydra.errors import HydraException
+    from omegaconf.errors import OmegaConfBaseException
+
+    overrides = [a for a in args if not a.startswith(("hydra.", "+hydra.", "hydra/"))]
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            compose(config_name="config", overrides=overrides)
+    except (HydraException, OmegaConfBaseException) as e:
+        lines = [x.strip() for x in str(e).splitlines() if x.strip()]
+        if "Available options" in str(e):  # name them on the one line
+            i = next(k for k, x in enumerate(lines) if x.startswith("Available options"))
+            options = [
+                x for x in lines[i + 1 :] if not x.startswith(("Config search", "provider="))
+            ]
+            lines = [lines[0], f"{lines[i].rstrip(':')}: {', '.join(options)}"]
+        print(f"gpreps: error: {'; '.join(lines[:2])}", file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 # -- gpreps-eval --------------------------------------------------------------------------
@@ -472,30 +235,6 @@ def read_contexts(path: str | Path, names: list[str]) -> torch.Tensor:
     if not values:
         raise ConfigError(f"{path} holds no contexts")
     return torch.tensor(values, dtype=torch.float64)
-
-
-def check_run_dir(run_dir: str | Path) -> Path:
-    """``run_dir`` as a Path if it is a gpreps-train run directory, else a one-line error."""
-    run_dir = Path(run_dir)
-    if not run_dir.exists():
-        raise ConfigError(f"run directory {run_dir} does not exist")
-    if not run_dir.is_dir():
-        raise ConfigError(f"{run_dir} is a file, not a gpreps-train run directory")
-    if not run_config_path(run_dir).is_file():
-        raise ConfigError(
-            f"{run_dir} has no .hydra/config.yaml: not a gpreps-train run directory (or one "
-            "whose first start failed before any episode)"
-        )
-    if not (run_dir / "policy.pt").is_file():
-        raise ConfigError(f"{run_dir} has no policy.pt yet (no update has finished)")
-    return run_dir
-
-
-def load_run_task(run_dir: str | Path):
-    """The task of a gpreps-train run, rebuilt from its ``.hydra/config.yaml`` (a task of the
-    user's own module needs that module importable, as when training: PYTHONPATH)."""
-    cfg = OmegaConf.load(run_config_path(run_dir))
-    return _build(cfg.task, "task")
 
 
 def check_eval_contexts(task, contexts: torch.Tensor, allow_extrapolation: bool) -> None:
@@ -524,7 +263,7 @@ def evaluate_run(
     run_dir: str | Path, contexts: torch.Tensor, seed: int = 0, task=None
 ) -> list[dict]:
     """Run the saved policy mean of ``run_dir`` on ``contexts (E, C)``; one dict per context
-    (``task``: the run's task if already built, see :func:`load_run_task`)."""
+    (``task``: the run's task if already built, see :func:`gpreps.config.load_run_task`)."""
     run_dir = Path(run_dir)
     if task is None:
         task = load_run_task(run_dir)
@@ -548,11 +287,20 @@ def evaluate_run(
 
 
 def evaluate(argv: list[str] | None = None) -> None:
+    """``gpreps-eval RUN_DIR (--contexts CSV | --set NAME) --out CSV [--seed N]
+    [--allow-extrapolation]``; ``--set``: ``grid`` (the task's evaluation grid) or one of the
+    task's named :meth:`~gpreps.tasks.base.Task.eval_sets` (hockey: ``disc``, ``journal``)."""
     p = argparse.ArgumentParser(
         prog="gpreps-eval", description="Run a trained policy's mean on given contexts."
     )
     p.add_argument("run_dir", help="a gpreps-train run directory")
-    p.add_argument("--contexts", required=True, help="CSV, header = the task's context_names")
+    which = p.add_mutually_exclusive_group(required=True)
+    which.add_argument("--contexts", help="CSV, header = the task's context_names")
+    which.add_argument(
+        "--set",
+        metavar="NAME",
+        help="a set of the task's own: grid (its evaluation grid) or one of its eval_sets",
+    )
     p.add_argument(
         "--out", required=True, help="output CSV (context, reward, error, flags, omega_0...)"
     )
@@ -569,7 +317,15 @@ def evaluate(argv: list[str] | None = None) -> None:
             raise ConfigError(f"--out {out} is a directory; give a CSV file's path")
         run_dir = check_run_dir(a.run_dir)
         task = load_run_task(run_dir)
-        contexts = read_contexts(a.contexts, list(task.context_names))
+        if a.set is not None:
+            sets = {"grid": task.eval_contexts(), **task.eval_sets()}
+            if a.set not in sets:
+                raise ConfigError(
+                    f"--set {a.set!r}: task {type(task).__name__} has the sets {sorted(sets)}"
+                )
+            contexts = sets[a.set]
+        else:
+            contexts = read_contexts(a.contexts, list(task.context_names))
         check_eval_contexts(task, contexts, a.allow_extrapolation)
         out.parent.mkdir(parents=True, exist_ok=True)  # before the evaluation, not after
         rows = evaluate_run(run_dir, contexts, a.seed, task=task)

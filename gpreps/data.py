@@ -246,12 +246,17 @@ class EpisodeStore:
             e = entries[idx]
             path = self.root / e["file"]
             if not path.exists():
-                raise StoreError(f"{path} is listed in {self.manifest} but missing")
+                raise StoreError(
+                    f"{path} is listed in {self.manifest} but missing: restore the file (from a "
+                    "backup; the run's later episodes and policy were learned from it), or start "
+                    "a new run directory; gpreps does not continue a run with a lost episode"
+                )
             digest = sha256_file(path)
             if digest != e["sha256"]:
                 raise StoreError(
                     f"{path} fails its checksum (manifest {e['sha256'][:12]}..., file "
-                    f"{digest[:12]}...): the recorded episode is corrupt"
+                    f"{digest[:12]}...): the recorded episode is corrupt; restore it from a "
+                    "backup, or start a new run directory"
                 )
             ep = Episode.from_dict(safe_torch_load(path, "episode file"), str(path))
             if ep.index != idx:

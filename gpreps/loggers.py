@@ -1,12 +1,13 @@
-"""Loggers (the :class:`gpreps.interfaces.Logger` protocol): TensorBoard and a no-op. Every
-artefact goes under the run dir.
+"""Loggers (the :class:`gpreps.interfaces.Logger` protocol, which both subclass): TensorBoard
+and a no-op. Every artefact goes under the run dir.
 
-TensorBoard tags are grouped by :func:`scalar_tag` (``eval/eval_error``, ``update/kl``,
-``model/model_flight_error``, ``time/wall_s``, ``train/train_reward``), so the dashboard opens
-on the evaluation curves; ``metrics.csv`` keeps the plain names. Besides the protocol's
-methods both loggers have :meth:`TensorBoardLogger.log_config` (the composed config as text and
-the run's hyper-parameters in TensorBoard's HParams plugin, e.g. from :func:`flatten_config`) and
-:meth:`TensorBoardLogger.end_run` (the run's status for that table; the Trainer calls it).
+TensorBoard tags are grouped by :func:`scalar_tag` (``eval/error``, ``eval/limits_rate``,
+``eval_detail/cop_excess``, ``update/kl``, ``model/flight_error``, ``time/wall_s``,
+``train/reward``), the group's name said once, so the dashboard opens on the headline
+evaluation curves (error, reward, the task's flag rates); ``metrics.csv`` keeps the plain names.
+:meth:`TensorBoardLogger.log_config` writes the composed config as text and the run's
+hyper-parameters to TensorBoard's HParams plugin (e.g. from :func:`flatten_config`), and
+:meth:`TensorBoardLogger.end_run` the run's status for that table.
 """
 
 from __future__ import annotations
@@ -37,13 +38,21 @@ TRAIN_KEYS = frozenset({"train_reward", "failed_episodes", "episode", "update"})
 HPARAM_METRICS = ("eval_reward", "eval_error", "eval_error_max", "train_reward")
 
 
+#: the headline evaluation numbers (``eval/``; the task's flag rates, ``eval_*_rate``, too)
+EVAL_HEADLINE = frozenset({"eval_reward", "eval_error", "eval_error_max"})
+
+
 def scalar_group(key: str) -> str:
-    """The TensorBoard group of a metrics.csv column: ``eval`` (``eval_*``), ``model``
-    (``model_*``: the forward models' quality), ``time`` (``*_s``: seconds), ``train`` (the
-    real episodes: :data:`TRAIN_KEYS`), else ``update`` (the learner's and the sample
-    source's numbers: kl, eta, ess, entropy, samples, dropped_*, ...)."""
-    if key.startswith("eval_"):
+    """The TensorBoard group of a metrics.csv column: ``eval`` (the headline: eval reward,
+    error, max error and the task's flag rates ``eval_*_rate``), ``eval_detail`` (the task's
+    further metrics and the named evaluation sets' errors), ``model`` (``model_*``: the forward
+    models' quality), ``time`` (``*_s``: seconds), ``train`` (the real episodes:
+    :data:`TRAIN_KEYS`), else ``update`` (the learner's and the sample source's numbers: kl,
+    eta, ess, entropy, samples, dropped_*, ...)."""
+    if key in EVAL_HEADLINE or (key.startswith("eval_") and key.endswith("_rate")):
         return "eval"
+    if key.startswith("eval_"):
+        return "eval_detail"
     if key.startswith("model_"):
         return "model"
     if key.endswith("_s"):
@@ -54,8 +63,18 @@ def scalar_group(key: str) -> str:
 
 
 def scalar_tag(key: str) -> str:
-    """``<group>/<key>`` (:func:`scalar_group`); a key that already holds a ``/`` is kept."""
-    return key if "/" in key else f"{scalar_group(key)}/{key}"
+    """``<group>/<name>`` (:func:`scalar_group`), the name without the key's own ``eval_``,
+    ``model_`` or ``train_`` prefix (``eval_error`` -> ``eval/error``, ``model_flight_error``
+    -> ``model/flight_error``); a key that already holds a ``/`` is kept."""
+    if "/" in key:
+        return key
+    group = scalar_group(key)
+    name = key
+    for prefix in ("eval_", "model_", "train_"):
+        if key.startswith(prefix) and len(key) > len(prefix):
+            name = key[len(prefix) :]
+            break
+    return f"{group}/{name}"
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -96,8 +115,8 @@ def flatten_config(cfg: Mapping[str, Any], prefix: str = "") -> dict[str, Scalar
     return out
 
 
-class NullLogger:
-    """Logs nothing."""
+class NullLogger(Logger):
+    """Logs nothing (the protocol's hooks are its no-op defaults)."""
 
     def __init__(self, run_dir: str | Path | None = None) -> None:
         pass
@@ -108,25 +127,8 @@ class NullLogger:
     def log_figure(self, step: int, tag: str, figure) -> None:
         pass
 
-    def log_config(
-        self,
-        config_yaml: str,
-        hparams: Mapping[str, Scalar],
-        metrics: Iterable[str] | None = None,
-    ) -> None:
-        pass
 
-    def end_run(self, success: bool = True) -> None:
-        pass
-
-    def set_purge_step(self, step: int | None) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-class TensorBoardLogger:
+class TensorBoardLogger(Logger):
     """TensorBoard event files in ``<run_dir>/<subdir>``; x-axis = real episodes so far.
 
     Scalars are tagged ``prefix + scalar_tag(key)`` (grouped, see :func:`scalar_group`).

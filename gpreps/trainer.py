@@ -5,7 +5,7 @@ One iteration::
     for each new real episode i:   s ~ mu(s), omega ~ pi(omega|s), tau = task.execute(s, omega)
                                    -> EpisodeStore (on disk before the next one starts)
     samples = source.draw(episodes, policy, task)         # real, re-scored, or model rollouts
-    stats   = learner.update(policy, samples...)          # REPS dual + weighted ML, or CrKR
+    stats   = learner.update(policy, samples...)          # REPS, C-CMA-ES, CrKR or PILCO
     evaluate the policy mean on task.eval_contexts(); log; checkpoint (atomic)
 
 Randomness is derived from ``(seed, purpose, index)`` (``derive_generator``), never from a
@@ -30,14 +30,18 @@ plain line every ``progress_every_episodes`` real episodes or ``progress_every_s
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import importlib
 import io
 import logging
 import math
+import operator
 import sys
+import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -52,7 +56,7 @@ from gpreps.data import (
     set_aside,
 )
 from gpreps.errors import ConfigError, StoreError, check_positive
-from gpreps.interfaces import Learner, Logger, SampleSource
+from gpreps.interfaces import LOGGER_METHODS, Learner, Logger, SampleSource
 from gpreps.loggers import NullLogger
 from gpreps.tasks.base import Task
 
@@ -70,6 +74,74 @@ def derive_seed(seed: int, purpose: str, index: int = 0) -> int:
 
 def derive_generator(seed: int, purpose: str, index: int = 0) -> torch.Generator:
     return torch.Generator().manual_seed(derive_seed(seed, purpose, index))
+
+
+def _count(key: str, value, allow_zero: bool = False) -> int:
+    """``value`` as an int (a bool or a non-integer is refused), checked > 0 (>= 0)."""
+    if isinstance(value, bool):
+        raise ConfigError(f"{key}={value!r} must be an integer")
+    try:
+        value = operator.index(value)
+    except TypeError:
+        raise ConfigError(f"{key}={value!r} must be an integer") from None
+    check_positive(key, value, allow_zero=allow_zero)
+    return value
+
+
+def check_trainer_arguments(
+    *,
+    max_episodes,
+    initial_episodes,
+    episodes_per_update,
+    model_updates,
+    eval_every,
+    progress_every_episodes,
+    progress_every_s,
+    figure_every,
+    source: SampleSource | None = None,
+    keys: Mapping[str, str] | None = None,
+) -> None:
+    """Raise ConfigError unless the :class:`Trainer`'s arguments of the same names are valid:
+    the counts integers >= 1 (``figure_every`` >= 0), ``progress_every_s`` a number > 0,
+    ``initial_episodes <= max_episodes``, and ``model_updates > 1`` only with a ``source``
+    that can resample (when one is given).
+
+    Each message names a value by ``keys[argument]`` where given (gpreps-train passes the
+    config keys the user sets, :func:`gpreps.config.check_schedule`), else by the Trainer's
+    argument name. The Trainer checks its arguments with this function, so the rules are
+    written once.
+    """
+    keys = dict(keys or {})
+
+    def name(argument: str) -> str:
+        return keys.get(argument, argument)
+
+    counts = {
+        "initial_episodes": initial_episodes,
+        "episodes_per_update": episodes_per_update,
+        "max_episodes": max_episodes,
+        "model_updates": model_updates,
+        "eval_every": eval_every,
+        "progress_every_episodes": progress_every_episodes,
+    }
+    for argument, value in counts.items():
+        _count(name(argument), value)
+    _count(name("figure_every"), figure_every, allow_zero=True)
+    every_s = progress_every_s
+    if isinstance(every_s, bool) or not isinstance(every_s, (int, float)):
+        raise ConfigError(f"{name('progress_every_s')}={every_s!r} must be a number")
+    check_positive(name("progress_every_s"), every_s)
+    if initial_episodes > max_episodes:
+        raise ConfigError(
+            f"{name('initial_episodes')}={initial_episodes} exceeds the budget "
+            f"{name('max_episodes')}={max_episodes}"
+        )
+    if model_updates > 1 and source is not None and not getattr(source, "can_resample", False):
+        raise ConfigError(
+            f"{name('model_updates')}={model_updates} needs a sample source with a learned "
+            f"model (ModelRollouts, GPDirect), not {type(source).__name__}: without one, "
+            "more updates per draw would reuse the same samples"
+        )
 
 
 # -- policies on disk ----------------------------------------------------------------------
@@ -137,8 +209,9 @@ class Progress:
     or ``every_s`` seconds since the previous line, whichever comes first, each starting with
     ``[job <label>]`` (``gpreps:`` without a label); nothing when ``enabled`` is False.
 
-    A run of E episodes lasting T seconds writes at most ``E / every_episodes + T / every_s
-    + 2`` lines (the start, the checks at each episode, the end).
+    A run of E episodes lasting T seconds writes at most about ``E / every_episodes + T /
+    every_s + 2`` lines (the start, the checks at each episode, the heartbeat lines of long
+    updates (:meth:`working`), the end).
     """
 
     def __init__(
@@ -224,6 +297,36 @@ class Progress:
         if "eval_error" in row and math.isfinite(float(row["eval_error"])):
             self._eval_error = float(row["eval_error"])
 
+    @contextlib.contextmanager
+    def working(self, what: str):
+        """Long work between episodes (an update: model fits, roll-outs, the learner's
+        optimiser): in ``lines`` mode a line ``..., <what> running for N s`` every
+        ``every_s`` seconds while the block runs; with a bar, ``<what> N s`` as its postfix,
+        refreshed every second. Nothing once the block has ended."""
+        if self.mode == "off":
+            yield
+            return
+        stop = threading.Event()
+        start = time.perf_counter()
+
+        def beat() -> None:
+            wait = self.every_s if self.mode == "lines" else 1.0
+            while not stop.wait(wait):
+                t = time.perf_counter() - start
+                if self.mode == "lines":
+                    took = f"{t:.0f} s" if t < 60 else f"{t / 60:.1f} min"
+                    self._line(f"{self._status()}, {what} running for {took}")
+                elif self.bar is not None:
+                    self.bar.set_postfix_str(f"{what} {t:.0f} s")
+
+        thread = threading.Thread(target=beat, name="gpreps-progress", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
+
     def finish(self) -> None:
         if self.mode == "lines":
             self._line(f"{self._status()}, done")
@@ -245,7 +348,8 @@ class Trainer:
 
     Args:
         task: the real system.
-        learner: ``ContextualREPS`` or ``CrKR`` (``init_policy``, ``update``, ``state_dict``).
+        learner: the policy update (:class:`~gpreps.interfaces.Learner`: ``ContextualREPS``,
+            ``ContextualCMAES``, ``CrKR`` or ``PILCO``, :mod:`gpreps.learners`).
         source: where the update samples come from (:mod:`gpreps.sources`).
         run_dir: where everything is written (the Hydra run directory).
         seed: the root of all randomness.
@@ -253,7 +357,8 @@ class Trainer:
         initial_episodes: real episodes before the first update (the paper's random start).
         episodes_per_update: real episodes between updates (the paper's N).
         eval_every: evaluate the policy mean every this many updates (and at the end).
-        logger: TensorBoard or None.
+        logger: where scalars and figures go (:class:`~gpreps.interfaces.Logger`, e.g. the
+            ``TensorBoardLogger``); None: the ``NullLogger``.
         progress: progress output (see the module docstring); False: none at all.
         progress_label: which job this is, at the start of each progress line (e.g. Hydra's
             job number and override dirname in a sweep); "" for none.
@@ -262,6 +367,10 @@ class Trainer:
         progress_every_s: ... or every this many seconds, whichever comes first.
         figure_every: log the task's figure of the policy every this many updates (and of
             the initial policy); 0: only the final one (``final.png``, tag ``final_policy``).
+        model_updates: policy updates per draw of the sample source (``algorithm.model_updates``):
+            after the first, each further one scores new samples of the updated policy through
+            the same fitted model (:meth:`SampleSource.resample`), so the policy moves further
+            per real episode; 1 is the paper's one update per draw.
     """
 
     def __init__(
@@ -281,19 +390,19 @@ class Trainer:
         progress_every_episodes: int = 50,
         progress_every_s: float = 60.0,
         figure_every: int = 10,
+        model_updates: int = 1,
     ) -> None:
-        check_positive("trainer.max_episodes", max_episodes)
-        check_positive("trainer.progress_every_episodes", progress_every_episodes)
-        check_positive("trainer.progress_every_s", progress_every_s)
-        check_positive("trainer.figure_every", figure_every, allow_zero=True)
-        check_positive("trainer.initial_episodes", initial_episodes)
-        check_positive("trainer.episodes_per_update", episodes_per_update)
-        check_positive("trainer.eval_every", eval_every)
-        if initial_episodes > max_episodes:
-            raise ConfigError(
-                f"trainer.initial_episodes={initial_episodes} exceeds "
-                f"trainer.max_episodes={max_episodes}"
-            )
+        check_trainer_arguments(
+            max_episodes=max_episodes,
+            initial_episodes=initial_episodes,
+            episodes_per_update=episodes_per_update,
+            model_updates=model_updates,
+            eval_every=eval_every,
+            progress_every_episodes=progress_every_episodes,
+            progress_every_s=progress_every_s,
+            figure_every=figure_every,
+            source=source,
+        )
         self.task, self.learner, self.source = task, learner, source
         self.run_dir = Path(run_dir)
         self.seed = int(seed)
@@ -302,11 +411,18 @@ class Trainer:
         self.episodes_per_update = int(episodes_per_update)
         self.eval_every = int(eval_every)
         self.logger = logger if logger is not None else NullLogger()
+        if not isinstance(self.logger, Logger):  # before the run, not at its end
+            missing = [m for m in LOGGER_METHODS if not callable(getattr(self.logger, m, None))]
+            raise ConfigError(
+                f"logger {type(self.logger).__name__} lacks {missing} of the Logger protocol "
+                "(gpreps.interfaces.Logger: subclass it for the no-op defaults)"
+            )
         self.progress = progress
         self.progress_label = str(progress_label)
         self.progress_every_episodes = int(progress_every_episodes)
         self.progress_every_s = float(progress_every_s)
         self.figure_every = int(figure_every)
+        self.model_updates = int(model_updates)
 
         self.policy = learner.init_policy(task.initial_policy())
         if (self.policy.context_dim, self.policy.omega_dim) != (task.context_dim, task.omega_dim):
@@ -457,23 +573,35 @@ class Trainer:
         ]
 
     def evaluate(self) -> dict[str, float]:
-        """The policy mean on the task's fixed evaluation contexts (simulator, fixed noise)."""
-        contexts = self.task.eval_contexts()
+        """The policy mean on the task's fixed evaluation contexts (simulator, fixed noise),
+        and on each of its named :meth:`~gpreps.tasks.base.Task.eval_sets` (``eval_<name>_*``:
+        error, max error, flag rates)."""
+        out = self._evaluate_on(
+            self.task.eval_contexts(), "eval_", derive_generator(self.seed, "eval"), scores=True
+        )
+        for name, extra in self.task.eval_sets().items():  # beside the grid, one noise seed
+            generator = derive_generator(self.seed, "eval", 1)
+            out.update(self._evaluate_on(extra, f"eval_{name}_", generator))
+        return out
+
+    def _evaluate_on(self, contexts, prefix: str, generator, scores: bool = False) -> dict:
+        """``<prefix>error``, ``<prefix>error_max`` and ``<prefix><flag>_rate`` of the policy
+        mean on ``contexts``; ``scores``: also ``<prefix>reward`` and the task's metrics
+        (``<prefix><metric>``, their nan-mean)."""
         with torch.no_grad():
             omegas = self.policy.mean(contexts).to(torch.float64)
-        gen = derive_generator(self.seed, "eval")
-        outcome = self.task.simulate(contexts, omegas, gen)
-        reward = self.task.reward(outcome, contexts)
+        outcome = self.task.simulate(contexts, omegas, generator)
         error = self.task.error(outcome, contexts)
-        out = {
-            "eval_reward": float(reward.mean()),
-            "eval_error": float(error.mean()),
-            "eval_error_max": float(error.max()),
-        }
+        out = {}
+        if scores:
+            out[f"{prefix}reward"] = float(self.task.reward(outcome, contexts).mean())
+        out[f"{prefix}error"] = float(error.mean())
+        out[f"{prefix}error_max"] = float(error.max())
         for k, v in self.task.flags(outcome, contexts).items():
-            out[f"eval_{k}_rate"] = float(v.float().mean())
-        for k, v in self.task.metrics(outcome, contexts).items():
-            out[f"eval_{k}"] = float(v.float().nanmean())
+            out[f"{prefix}{k}_rate"] = float(v.float().mean())
+        if scores:
+            for k, v in self.task.metrics(outcome, contexts).items():
+                out[f"{prefix}{k}"] = float(v.float().nanmean())
         return out
 
     def _row(self, episodes: int, stats: dict[str, float], evaluation: dict[str, float]) -> dict:
@@ -528,7 +656,9 @@ class Trainer:
                 step = 1 if not getattr(self.task, "batch_execution", False) else len(new)
                 for start in range(new.start, new.stop, max(step, 1)):
                     progress.episodes(self.collect(range(start, min(start + step, new.stop))))
-                progress.row(self.update(target))
+                with progress.working(f"update {self.iteration + 1}"):
+                    row = self.update(target)
+                progress.row(row)
             self._final_figure()
             progress.finish()
             success = True
@@ -536,9 +666,7 @@ class Trainer:
         finally:
             progress.close()
             try:
-                end_run = getattr(self.logger, "end_run", None)
-                if end_run is not None:
-                    end_run(success)
+                self.logger.end_run(success)
             finally:
                 self.logger.close()
 
@@ -594,10 +722,19 @@ class Trainer:
         dropped = int((~keep).sum())
         if dropped:
             log.warning("dropping %d samples with non-finite predicted returns", dropped)
-        extra = {} if samples.model is None else {"model": samples.model}  # PILCO
         c, w, r = samples.contexts[keep], samples.omegas[keep], samples.returns[keep]
-        stats = self.learner.update(self.policy, c, w, r, **extra)
-        stats = {**samples.info, **stats, "dropped_samples": float(dropped)}
+        stats = self.learner.update(self.policy, c, w, r, model=samples.model)
+        info = dict(samples.info)
+        for _ in range(1, self.model_updates):  # more updates on the same fitted model
+            more = self.source.resample(self.policy, self.task, gen)
+            keep = torch.isfinite(more.returns)
+            dropped += int((~keep).sum())
+            c, w, r = more.contexts[keep], more.omegas[keep], more.returns[keep]
+            stats = self.learner.update(self.policy, c, w, r, model=more.model)
+            for key in ("rollout_s", "reward_s", "dropped_trajectories"):
+                if key in more.info:
+                    info[key] = info.get(key, 0.0) + more.info[key]
+        stats = {**info, **stats, "dropped_samples": float(dropped)}
         stats["update_s"] = time.perf_counter() - t0
         self.iteration += 1
         last = self.episodes_after(self.iteration + 1) <= episodes

@@ -5,11 +5,9 @@ import subprocess
 import sys
 
 import pytest
-from omegaconf import OmegaConf
 
 import gpreps.cli as cli
-from gpreps.cli import _build, evaluate
-from gpreps.errors import ConfigError
+from gpreps.cli import evaluate
 
 TRAIN = [sys.executable, "-m", "gpreps.cli"]
 
@@ -47,6 +45,21 @@ def test_eval_writes_one_row_per_context(run_dir, tmp_path, capsys):
     assert {"reward", "error"} <= set(rows[0])
     assert all(float(r["error"]) >= 0 for r in rows)
     assert "2 contexts" in capsys.readouterr().out
+
+
+def test_eval_on_a_set_of_the_tasks_own(run_dir, tmp_path, capsys):
+    """--set grid: the task's evaluation grid, row for row; an unknown set is one line, exit 2,
+    naming the sets there are."""
+    out = tmp_path / "grid.csv"
+    evaluate([str(run_dir), "--set", "grid", "--out", str(out)])
+    rows = list(csv.DictReader(open(out)))
+    assert len(rows) == 25  # the cannon's 5 x 5 grid
+    assert (rows[0]["distance"], rows[0]["height"]) == ("3.0", "0.0")
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as e:
+        evaluate([str(run_dir), "--set", "disc", "--out", str(tmp_path / "o.csv")])
+    assert e.value.code == 2
+    assert "--set 'disc': task CannonTask has the sets ['grid']" in capsys.readouterr().err
 
 
 def test_eval_rejects_wrong_columns(run_dir, tmp_path, capsys):
@@ -91,15 +104,64 @@ def test_model_null_means_no_model(monkeypatch):
     assert seen == [["algorithm=reps", "~model"]]
 
 
+def test_a_refused_new_run_leaves_nothing_behind(tmp_path):
+    """A config error before the first episode: one line, exit 2, and no folder or log file
+    left in the working directory (Hydra makes the run folder before the job starts)."""
+    out = subprocess.run(
+        [*TRAIN, "task=cannon", "seed=abc"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 2
+    assert out.stderr.strip().splitlines()[-1] == "gpreps: error: seed='abc' must be an integer"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_hparams_table_holds_what_defines_the_run(run_dir):
+    """HParams columns: task, algorithm, seed, the keys the command line set, and ``run`` (the
+    overrides in one string, telling a sweep's jobs apart), not the whole composed config."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import metadata
+
+    ea = EventAccumulator(str(run_dir / "tb"))
+    ea.Reload()
+    content = ea.PluginTagToContent(metadata.PLUGIN_NAME)
+    start = metadata.parse_session_start_info_plugin_data(content[metadata.SESSION_START_INFO_TAG])
+    hp = start.hparams
+    assert set(hp) == {
+        "task",
+        "algorithm",
+        "seed",
+        "trainer.max_episodes",
+        "trainer.progress",
+        "run",
+    }
+    assert hp["task"].string_value == "cannon" and hp["algorithm"].string_value == "reps"
+    assert hp["trainer.max_episodes"].number_value == 40
+    assert hp["run"].string_value.startswith("task=cannon algorithm=reps")
+    assert "eval/error" in ea.Tags()["scalars"] and "eval/eval_error" not in ea.Tags()["scalars"]
+
+
 @pytest.mark.parametrize(
-    "target,message",
+    "override,message",
     [
-        ("no_such_module.Task", "No module named 'no_such_module' (is its module installed"),
-        ("gpreps.tasks.cannon.Nope", "module 'gpreps.tasks.cannon' ("),
+        ("trainer.max_episode=3", "Could not override 'trainer.max_episode'."),
+        ("task=nonexistent", "Available options in 'task': cannon, hockey"),
     ],
 )
-def test_a_target_that_cannot_be_imported_is_one_line(target, message):
-    with pytest.raises(ConfigError, match=r"task\._target_=") as e:
-        _build(OmegaConf.create({"_target_": target}), "task")
-    assert message in str(e.value)
-    assert "\n" not in str(e.value)
+def test_hydras_own_config_errors_are_one_line_and_exit_2(tmp_path, override, message):
+    """A misspelt key or an unknown option: one line (gpreps: error: ...), exit 2, nothing
+    written, as for gpreps's own errors."""
+    out = subprocess.run(
+        [*TRAIN, "task=cannon", override],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        cwd=tmp_path,
+    )
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("gpreps: error: ") and message in lines[0]
+    assert list(tmp_path.iterdir()) == []

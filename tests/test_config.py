@@ -1,5 +1,7 @@
-"""Every option of every config group composes and instantiates; the model group is optional."""
+"""Every option of every config group composes and instantiates; the model group is optional;
+the composition root's checks (gpreps.config) name the keys the user sets."""
 
+import re
 from pathlib import Path
 
 import pytest
@@ -8,7 +10,7 @@ from hydra.errors import MissingConfigException
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from gpreps.cli import CONF_DIR, build_trainer
+from gpreps.config import CONF_DIR, build_component, build_trainer
 from gpreps.errors import ConfigError
 
 CONF = Path(CONF_DIR)
@@ -107,3 +109,90 @@ def test_model_free_algorithm_ignores_a_removed_model(tmp_path):
     cfg = compose_cfg(["task=cannon", "algorithm=reps", "~model", "logger=none"])
     assert "model" not in cfg
     build_trainer(cfg, tmp_path)
+
+
+@pytest.mark.parametrize(
+    "target,message",
+    [
+        ("no_such_module.Task", "No module named 'no_such_module' (is its module installed"),
+        ("gpreps.tasks.cannon.Nope", "module 'gpreps.tasks.cannon' ("),
+    ],
+)
+def test_a_target_that_cannot_be_imported_is_one_line(target, message):
+    with pytest.raises(ConfigError, match=r"task\._target_=") as e:
+        build_component(OmegaConf.create({"_target_": target}), "task")
+    assert message in str(e.value)
+    assert "\n" not in str(e.value)
+
+
+# -- the schedule: checked once, named by the key the user sets ------------------------------
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("algorithm.initial_episodes=0", "algorithm.initial_episodes=0 is out of range"),
+        ("algorithm.episodes_per_update=1.5", "algorithm.episodes_per_update=1.5 must be an"),
+        ("trainer.eval_every=0", "trainer.eval_every=0 is out of range"),
+        ("trainer.figure_every=-1", "trainer.figure_every=-1 is out of range"),
+        ("trainer.progress_every_s=0", "trainer.progress_every_s=0 is out of range"),
+        (
+            "algorithm.max_episodes=5",
+            "algorithm.initial_episodes=20 exceeds the budget algorithm.max_episodes=5",
+        ),
+        (
+            "trainer.max_episodes=5",
+            "algorithm.initial_episodes=20 exceeds the budget trainer.max_episodes=5",
+        ),
+    ],
+)
+def test_schedule_errors_name_the_config_key(tmp_path, override, message):
+    cfg = compose_cfg(["algorithm=reps", "logger=none", override])
+    with pytest.raises(ConfigError, match="^" + re.escape(message)):
+        build_trainer(cfg, tmp_path / "run")
+    assert not (tmp_path / "run").exists()
+
+
+def test_the_trainer_names_its_own_arguments(tmp_path):
+    """Used from Python, the same checks name the Trainer's arguments (no config key)."""
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+    from gpreps.tasks.cannon import CannonTask
+    from gpreps.trainer import Trainer
+
+    def make(**kw):
+        return Trainer(CannonTask(), ContextualREPS(), RealEpisodes(), tmp_path / "run", **kw)
+
+    with pytest.raises(ConfigError, match="^initial_episodes=0 is out of range"):
+        make(initial_episodes=0)
+    with pytest.raises(
+        ConfigError, match="^initial_episodes=30 exceeds the budget max_episodes=20"
+    ):
+        make(initial_episodes=30, max_episodes=20)
+    with pytest.raises(ConfigError, match="^eval_every=2.0 must be an integer"):
+        make(eval_every=2.0)
+    assert not (tmp_path / "run").exists()
+
+
+# -- run directories written before a class moved ---------------------------------------------
+OLD_PILCO_SOURCE = ["task=pendulum", "algorithm=pilco", "logger=none"]
+
+
+def test_a_run_config_naming_the_old_pilco_source_builds_and_resumes(tmp_path):
+    """Runs started before PilcoDynamics moved to gpreps.sources.pilco name
+    gpreps.learners.pilco.PilcoDynamics in .hydra/config.yaml: it still instantiates the same
+    class, and the resume guard reads it as the new path."""
+    from gpreps.config import guard_resume, run_config_path
+    from gpreps.sources.pilco import PilcoDynamics
+
+    old = compose_cfg(
+        [*OLD_PILCO_SOURCE, "algorithm.source._target_=gpreps.learners.pilco.PilcoDynamics"]
+    )
+    assert type(build_trainer(old, tmp_path / "old").source) is PilcoDynamics
+    new = compose_cfg(OLD_PILCO_SOURCE)
+    assert new.algorithm.source._target_ == "gpreps.sources.pilco.PilcoDynamics"
+    run_dir = tmp_path / "resumed"
+    run_config_path(run_dir).parent.mkdir(parents=True)
+    run_config_path(run_dir).write_text(OmegaConf.to_yaml(old))
+    assert guard_resume(new, run_dir) == {}
+    other = compose_cfg([*OLD_PILCO_SOURCE, "algorithm.source.max_points=50"])
+    with pytest.raises(ConfigError, match="algorithm.source.max_points"):
+        guard_resume(other, run_dir)  # the guard still compares everything else

@@ -100,7 +100,9 @@ def test_missing_episode_in_the_middle_raises(tmp_path):
     for i in range(3):
         store.append(make_episode(i))
     (tmp_path / "000001.pt").unlink()
-    with pytest.raises(StoreError, match="000001.pt is listed"):
+    with pytest.raises(
+        StoreError, match="000001.pt is listed.*restore the file.*new run directory"
+    ):
         EpisodeStore(tmp_path)
 
 

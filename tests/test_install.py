@@ -20,8 +20,9 @@ PIP = ".venv/bin/python -m pip"
 #: what `make install` runs on a fresh clone without TORCH_INDEX (as before TORCH_INDEX existed)
 DEFAULT_INSTALL = [
     "test -x .venv/bin/python || python3 -m venv .venv",
-    f"{PIP} install --quiet --upgrade pip",
+    f"{PIP} install --quiet -c constraints.txt --upgrade pip",
     f"{PIP} install --quiet -c constraints.txt torch==2.13.0",
+    "touch .venv/.torch",
     f'{PIP} install --quiet -c constraints.txt -e ".[test]"',
     "touch .venv/.installed",
 ]
@@ -141,12 +142,27 @@ def test_dockerfile_installs_nothing_outside_the_venv():
     assert not [r for r in runs if re.search(r"\btorch==", r)], "torch installed by hand"
 
 
+def test_dockerfile_installs_torch_in_a_layer_before_the_code():
+    """`make torch` runs before `COPY . .` (only the Makefile and constraints.txt copied): a
+    code edit rebuilds from the COPY on and does not reinstall torch."""
+    text = (ROOT / "docker" / "Dockerfile").read_text()
+    lines = [x for x in text.splitlines() if x.strip() and not x.lstrip().startswith("#")]
+    torch_at = next(i for i, x in enumerate(lines) if "make torch" in x)
+    copy_all = next(i for i, x in enumerate(lines) if re.match(r"COPY\b.*\s\.\s+\.$", x))
+    early = [x for x in lines[:torch_at] if x.startswith("COPY")]
+    assert torch_at < copy_all and early, (torch_at, copy_all)
+    assert all(set(x.split()[-3:-1]) <= {"Makefile", "constraints.txt"} for x in early), early
+    assert re.search(r"^USER\s+\w+", text, re.M), "the image runs as root"
+    assert "VOLUME" in text and "GPREPS_GIT_COMMIT" in text
+
+
 def test_dockerfile_make_install_takes_the_cpu_index(tmp_path):
     makes = [
         words for run in _dockerfile_runs() for words in _shell_commands(run) if words[0] == "make"
     ]
-    assert len(makes) == 1 and makes[0][1] == "install", makes
-    args = makes[0][2:]
+    assert [m[1] for m in makes] == ["torch", "install"], makes
+    args = makes[1][2:]
+    assert makes[0][2:] == args, makes  # the same index and Python for both
     assert f"TORCH_INDEX={CPU_INDEX}" in args and "PYTHON=python" in args, args
     # what make does with them: the image's Python for the venv, the CPU index for torch alone
     cmds = _make_n(tmp_path, *args)
@@ -227,3 +243,17 @@ def test_dockerignore_keeps_local_artefacts_out_of_the_context():
     # what the image needs stays in
     for needed in ("Makefile", "constraints.txt", "pyproject.toml", "gpreps", "conf", "tests"):
         assert needed not in patterns, needed
+
+
+def test_provenance_without_a_checkout_takes_the_images_commit(monkeypatch, tmp_path):
+    """In the Docker image (no .git) a run records GPREPS_GIT_COMMIT, the build argument."""
+    import gpreps
+    from gpreps import config
+
+    fake = tmp_path / "site" / "gpreps"
+    fake.mkdir(parents=True)
+    monkeypatch.setattr(gpreps, "__file__", str(fake / "__init__.py"))  # no .git beside it
+    monkeypatch.setenv("GPREPS_GIT_COMMIT", "abc123")
+    assert config.provenance()["git_commit"] == "abc123"
+    monkeypatch.delenv("GPREPS_GIT_COMMIT")
+    assert config.provenance()["git_commit"] is None

@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 from setuptools import find_packages
 
-from gpreps.cli import CONF_DIR
+from gpreps.config import CONF_DIR
 
 try:
     import tomllib
@@ -93,9 +93,50 @@ def test_library_dependencies_are_what_gpreps_imports():
         assert only_there == _declared(extra), (extra, sorted(only_there))
 
 
+def _imported_modules(path: Path) -> set[str]:
+    """Every absolute module an import statement of ``path`` names (``from a import b``: ``a``
+    and ``a.b``), lazy ones too."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            out.add(node.module)
+            out.update(f"{node.module}.{a.name}" for a in node.names)
+    return out
+
+
+def test_nothing_below_the_entry_point_imports_it():
+    """gpreps.cli parses the command line; the library, its benchmarks and the experiments'
+    scripts compose runs through gpreps.config (the composition root), never through the CLI."""
+    cli = ROOT / "gpreps" / "cli.py"
+    offenders = [
+        str(path.relative_to(ROOT))
+        for folder in ("gpreps", "experiments")
+        for path in (ROOT / folder).rglob("*.py")
+        if path != cli and "gpreps.cli" in _imported_modules(path)
+    ]
+    assert offenders == []
+
+
+def test_the_library_leaves_the_matplotlib_backend_to_its_caller():
+    """No module of gpreps/ but the entry point picks a backend (matplotlib.use)."""
+    calls = [
+        f"{path.relative_to(ROOT)}:{node.lineno}"
+        for path in (ROOT / "gpreps").rglob("*.py")
+        for node in ast.walk(ast.parse(path.read_text(), str(path)))
+        if isinstance(node, ast.Call)
+        and isinstance(node.func, ast.Attribute)
+        and node.func.attr == "use"
+        and isinstance(node.func.value, ast.Name)
+        and node.func.value.id == "matplotlib"
+    ]
+    assert calls == []
+
+
 def test_the_hockey_extra_is_not_imported_by_import_gpreps():
     code = (
-        "import sys, gpreps, gpreps.cli, gpreps.tasks.base, gpreps.trainer;"
+        "import sys, gpreps, gpreps.cli, gpreps.config, gpreps.tasks.base, gpreps.trainer;"
         "print(sorted({'pybullet', 'pytorch_kinematics'} & set(sys.modules)))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
@@ -198,7 +239,7 @@ def test_wheel_runs_a_cannon_job_from_another_directory(tmp_path):
         [
             str(python),
             "-c",
-            "import gpreps, gpreps.cli; print(gpreps.__file__, gpreps.cli.CONF_DIR)",
+            "import gpreps, gpreps.config; print(gpreps.__file__, gpreps.config.CONF_DIR)",
         ],
         cwd=elsewhere,
         env=env,

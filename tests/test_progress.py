@@ -147,3 +147,25 @@ def test_progress_settings_are_checked(tmp_path):
         trainer(tmp_path, progress_every_s=0)
     with pytest.raises(ConfigError, match="figure_every"):
         trainer(tmp_path, figure_every=-1)
+
+
+def test_a_long_update_gets_heartbeat_lines_and_they_stop_with_it():
+    """Progress.working: plain lines '..., update 3 running for N s' every every_s while the
+    block runs (a PILCO update can take minutes), none after it; nothing when off."""
+    import time
+
+    stream = io.StringIO()
+    p = Progress(40, 10, every_s=0.05, stream=stream)
+    with p.working("update 3"):
+        deadline = time.monotonic() + 20.0
+        while "update 3 running for" not in stream.getvalue() and time.monotonic() < deadline:
+            time.sleep(0.01)
+    lines = stream.getvalue().splitlines()
+    assert lines and "10/40 episodes" in lines[0] and "update 3 running for" in lines[0]
+    n = len(lines)
+    time.sleep(0.2)
+    assert len(stream.getvalue().splitlines()) == n  # stopped with the block
+    off = io.StringIO()
+    with Progress(40, 10, every_s=0.01, stream=off, enabled=False).working("update 1"):
+        time.sleep(0.05)
+    assert off.getvalue() == ""

@@ -77,7 +77,7 @@ def test_a_resume_with_safe_changes_goes_on_and_is_recorded(tmp_path):
             *TRAIN,
             *BASE,
             "trainer.max_episodes=60",
-            "trainer.num_threads=1",
+            "trainer.num_threads=2",
             "logger=tensorboard",
             f"hydra.run.dir={d}",
         ]
@@ -89,14 +89,12 @@ def test_a_resume_with_safe_changes_goes_on_and_is_recorded(tmp_path):
     assert len(lines) == 2
     assert lines[0]["changed"] == {}
     changed = lines[1]["changed"]
-    assert changed["trainer.max_episodes"] == [40, 60] and changed["trainer.num_threads"] == [
-        None,
-        1,
-    ]
+    assert changed["trainer.max_episodes"] == [40, 60]
+    assert changed["trainer.num_threads"] == [1, 2]
     assert any(k.startswith("logger.") for k in changed)
     for key in ("gpreps", "torch", "gpytorch", "pybullet", "command", "git_commit", "time"):
         assert key in lines[1], key
-    assert lines[1]["torch_threads"] == 1 and "trainer.max_episodes=60" in lines[1]["command"]
+    assert lines[1]["torch_threads"] == 2 and "trainer.max_episodes=60" in lines[1]["command"]
 
 
 def test_a_failed_job_fails_alone_and_the_sweep_reports_it(tmp_path):

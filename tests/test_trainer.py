@@ -6,7 +6,7 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 
-from gpreps.cli import build_trainer
+from gpreps.config import build_trainer
 from gpreps.errors import ConfigError, StoreError
 from gpreps.trainer import Trainer, load_policy
 
@@ -336,7 +336,7 @@ def _errors(eps, break_node=None, predict=None):
             )
         )
     info = src.draw(eps, policy, task, torch.Generator().manual_seed(1)).info
-    return {k: v for k, v in info.items() if k.startswith("model_")}
+    return {k: v for k, v in info.items() if k.startswith("model_") and k.endswith("_error")}
 
 
 def test_a_bad_model_has_a_larger_error_than_a_fitted_one():
@@ -439,3 +439,81 @@ def test_gpreps_resume_with_warm_started_models_continues_exactly(tmp_path):
     assert {r.get("fit_flight_warm") for r in a[2:]} == {0.0, 1.0}  # both kinds of fit ran
     for key, value in full.policy.state_dict().items():
         torch.testing.assert_close(resumed.policy.state_dict()[key], value, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("algorithm", ["gpreps", "gp_direct"])
+def test_model_updates_update_the_policy_several_times_per_draw(tmp_path, algorithm, monkeypatch):
+    """algorithm.model_updates=3: three learner updates per draw, the second and third on new
+    samples of the updated policy through the same fit (no refit); the run moves the policy
+    further than with one update; a source without a model refuses it before any episode."""
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+
+    calls = []
+    real_update = ContextualREPS.update
+
+    def counting(self, policy, contexts, omegas, returns, **kw):
+        calls.append(policy.mean(contexts[:1]).clone())
+        return real_update(self, policy, contexts, omegas, returns, **kw)
+
+    monkeypatch.setattr(ContextualREPS, "update", counting)
+    small = (
+        ["model.nodes.release.gp.iterations=20", "model.nodes.flight.gp.iterations=20"]
+        if algorithm == "gpreps"
+        else ["algorithm.source.gp.iterations=20"]
+    )
+    common = [
+        f"algorithm={algorithm}",
+        "trainer.max_episodes=12",
+        "algorithm.source.num_samples=60",
+    ]
+    if algorithm == "gpreps":
+        common.append("algorithm.source.num_trajectories=3")
+    fits = []
+    src_cls = type(make(tmp_path, *common, *small, name="probe").source)
+    real_draw = src_cls.draw
+    monkeypatch.setattr(
+        src_cls, "draw", lambda self, *a, **k: fits.append(1) or real_draw(self, *a, **k)
+    )
+    one = make(tmp_path, *common, *small, name="one")
+    one.run()
+    n_one, fits_one = len(calls), len(fits)
+    calls.clear()
+    fits.clear()
+    three = make(tmp_path, *common, *small, "algorithm.model_updates=3", name="three")
+    three.run()
+    assert fits_one == len(fits) == 3  # one draw (one fit) per real-data update
+    assert n_one == 3 and len(calls) == 9
+    moved = [float((calls[i + 1] - calls[i]).abs().max()) for i in range(2)]
+    assert min(moved) > 0  # the later updates start from the updated policy
+    assert three.metrics[-1]["kl"] > 0
+    with pytest.raises(ConfigError, match="^model_updates=2 needs"):  # the Trainer's argument
+        Trainer(one.task, ContextualREPS(), RealEpisodes(), tmp_path / "r", model_updates=2)
+    with pytest.raises(ConfigError, match="^algorithm.model_updates=2 needs"):  # the config key
+        make(tmp_path, "algorithm=reps", "+algorithm.model_updates=2", name="reps")
+    with pytest.raises(ConfigError, match="algorithm.model_updates"):
+        make(tmp_path, *common, "algorithm.model_updates=0", name="zero")
+    assert not (tmp_path / "reps").exists() and not (tmp_path / "zero").exists()
+
+
+def test_the_named_evaluation_sets_are_reported_beside_the_grid(tmp_path):
+    """A task's eval_sets: the Trainer reports eval_<name>_error, _error_max and each flag's
+    rate, the error being the task's own on those contexts for the policy mean."""
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+    from gpreps.tasks.cannon import CannonTask
+
+    near = torch.tensor([[3.0, 0.5], [4.0, 1.0]], dtype=torch.float64)
+
+    class WithSets(CannonTask):
+        def eval_sets(self):
+            return {"near": near}
+
+    task = WithSets(angle_noise=0.0, speed_noise=0.0)
+    t = Trainer(task, ContextualREPS(), RealEpisodes(), tmp_path / "r", progress=False)
+    out = t.evaluate()
+    mean = t.policy.mean(near).to(torch.float64)
+    error = task.error(task.simulate(near, mean), near)
+    assert abs(out["eval_near_error"] - float(error.mean())) < 1e-12
+    assert abs(out["eval_near_error_max"] - float(error.max())) < 1e-12
+    assert "eval_error" in out

@@ -3,7 +3,7 @@ learner:
   _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 1.0
   features: linear
-  covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (README)
+  covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (docs/results/upper_level_learners.md)
   max_entropy_loss: 1.0    # nats per update (covariance: entropy)
 source:
   _target_: gpreps.sources.ModelRollouts
@@ -13,5 +13,6 @@ source:
   dtype: float32
   device: cpu
 initial_episodes: 10
+model_updates: 1        # policy updates per draw: each further one re-samples the same fitted model
 episodes_per_update: 1
 max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

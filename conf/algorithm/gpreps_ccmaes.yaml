@@ -12,5 +12,6 @@ source:
   dtype: float32
   device: cpu
 initial_episodes: 10
+model_updates: 1        # policy updates per draw: each further one re-samples the same fitted model
 episodes_per_update: 1
 max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

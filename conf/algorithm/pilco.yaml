@@ -1,12 +1,13 @@
 # PILCO (Deisenroth & Rasmussen 2011): moment-matching predictions through an exact SE-ARD GP and
-# the analytic gradient of the expected cost, L-BFGS (gpreps/learners/pilco.py). Single context:
-# task=pendulum. The paper's setting: 6 s of random experience first.
+# the analytic gradient of the expected cost, L-BFGS (gpreps/learners/pilco.py; the dynamics GP:
+# gpreps/sources/pilco.py). Single context: task=pendulum. The paper's setting: 6 s of random
+# experience first.
 learner:
   _target_: gpreps.learners.pilco.PILCO
   iterations: 50           # L-BFGS iterations per update
   exploration_std: 0.001   # the controller is deterministic after the first update
 source:
-  _target_: gpreps.learners.pilco.PilcoDynamics
+  _target_: gpreps.sources.pilco.PilcoDynamics
   max_points: 100          # transitions in the GP at most (subset of data: O(E^2 N^2) per step)
   iterations: 100          # L-BFGS iterations of the evidence
   subset: random           # which transitions when there are more: random (uniform over all) | recent

@@ -3,7 +3,7 @@ learner:
   _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 0.5
   features: linear
-  covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (README)
+  covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (docs/results/upper_level_learners.md)
   max_entropy_loss: 1.0    # nats per update (covariance: entropy)
 source:
   _target_: gpreps.sources.RealEpisodes

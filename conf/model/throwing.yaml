@@ -18,7 +18,7 @@ nodes:
       approximation: fitc
       # One kernel (lengthscales, pseudo inputs, noise) for the 8 outputs: 7x faster to fit and
       # to roll out; along a GPREPS run it predicted the throws' reward far better than the
-      # independent kernels (experiments/results/model_fits_throwing.md).
+      # independent kernels (experiments/results/model_fits.md).
       shared_kernel: true
       iterations: 100
       warm_iterations: 15         # a warm-started fit's Adam steps

@@ -27,14 +27,14 @@ shooter_start: [0.5, -0.4]        # m, in reach; the sweep through it is tangent
 gravity: 9.81
 control_dt: 0.01                  # s: DMP step, recording interval of the pucks and the arm
 substeps: 2                       # PyBullet time steps per control step (time step 5 ms)
-solver_iterations: 30             # the target's travel within 2.3 cm of 50 iterations' (40 shots), 15% faster
+solver_iterations: 30             # PyBullet's constraint solver (fewer: faster, less accurate; docs/design/hockey.md)
 position_gain: 0.3                # PyBullet position-motor gains (the velocity target is the DMP's)
 velocity_gain: 1.0
 joint_margin: 0.02                # rad inside the URDF joint limits where the DMP is clipped
 rest_speed: 0.001                 # m/s: after the movement, both pucks slower end the simulation
 settle_steps: 100                 # time steps the loaded scene settles before its state is saved
 handoff_clearance: 0.05           # m: after the movement, once the robot is this far from both pucks
-                                  # they slide on in a world without the robot (a third of the cost)
+                                  # they slide on in a world without the robot (cheaper per step)
 
 # -- the episode and the DMP -----------------------------------------------------------------
 duration: 4.0                     # s per episode (episode_duration): movement + the pucks sliding
@@ -59,7 +59,7 @@ ik_damping: 0.01
 # -- exploration of the initial policy (per omega entry, physical units) ---------------------
 # final positions (rad): joints 1 and 7 (and 5) turn the blade, i.e. the aim (std ~8 deg); joints
 # 2 and 4 lift it (0.62 and 0.25 m/rad): small, so that the blade stays between the floor and
-# the puck's top (none of 50 shots at the grid centre went through the floor, 98% touched the puck)
+# the puck's top (what sampled shots do: docs/design/hockey.md)
 initial_goal_std: [0.08, 0.005, 0.02, 0.01, 0.03, 0.02, 0.12]
 # final velocities (rad/s): joint 1 sets the racket speed (0.63 m/s per rad/s); 2 and 4 bend the
 # sweep's path up and down
@@ -70,6 +70,13 @@ initial_tau_std: 0.05             # a fraction of demo_duration
 distance_weight: 1.0              # on min_t ||p_shooter - p_target||^2
 travel_weight: 1.0                # on (d* - d)^2
 hit_tolerance: 0.001              # m beyond 2 puck_radius that still counts as a hit
+
+# -- the context distribution and the paper's evaluation sets (beside the grid) ---------------
+context_shape: box                # training contexts mu(s): box (uniform) | disc (the AAAI text's)
+disc_centre: [2.0, 1.0]           # the AAAI text: the target "within 0.5 m" of [2, 1] m
+disc_radius: 0.5
+journal_box: [[1.5, 0.5, 0.0], [2.5, 1.0, 1.0]]  # the journal version's [b_x, b_y, d*] box
+eval_set_size: 24                 # contexts per evaluation set (eval_disc_*, eval_journal_*)
 
 # -- the forward models (GPREPS: conf/model/hockey.yaml) -------------------------------------
 model_stride: 5                   # control steps per step of the slide model (50 ms)

@@ -25,8 +25,9 @@ the score after the last update with at most the given number of evaluations.
 Learners: ``reps-<covariance>`` is `gpreps.learners.reps.ContextualREPS` (linear context features,
 ``--epsilon``) with that covariance fit (``ml`` the textbook one, ``old_mean``, ``entropy`` with
 ``--max-entropy-loss``); ``ccmaes`` is `gpreps.learners.ccmaes.ContextualCMAES`; ``crkr``
-is `gpreps.learners.crkr.CrKR`. With ``--bolero PATH`` (a bolero checkout whose one Cython
-module is built, see ../shared/PEERS.md), ``bolero-creps`` and ``bolero-ccmaes`` run bolero's
+is `gpreps.learners.crkr.CrKR`. With ``--bolero PATH`` (a checkout of bolero,
+github.com/rock-learning/bolero, whose one Cython module is built: experiments/setup_bolero.sh
+makes one), ``bolero-creps`` and ``bolero-ccmaes`` run bolero's
 C-REPS and C-CMA-ES on the same problems, seeds and test contexts, as a reference beside ours.
 """
 

@@ -36,7 +36,7 @@ def build_task(overrides: Sequence[str] = ()):
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from gpreps.cli import CONF_DIR
+    from gpreps.config import CONF_DIR
 
     cfg = OmegaConf.load(Path(CONF_DIR) / "task" / "hockey.yaml")
     return instantiate(OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides))))

@@ -40,9 +40,9 @@ def _setup(points: int, seed: int):
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    from gpreps.cli import CONF_DIR
-    from gpreps.learners.pilco import PilcoModel
+    from gpreps.config import CONF_DIR
     from gpreps.models.moment_matching import SEGP
+    from gpreps.sources.pilco import PilcoModel
 
     task = instantiate(OmegaConf.load(f"{CONF_DIR}/task/pendulum.yaml"))
     g = torch.Generator().manual_seed(seed)

@@ -53,7 +53,7 @@ def compose(task: str, overrides: Sequence[str] = ()):
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    from gpreps.cli import CONF_DIR  # the source tree's conf/, or the wheel's gpreps/conf
+    from gpreps.config import CONF_DIR  # the source tree's conf/, or the wheel's gpreps/conf
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         return hydra_compose(
@@ -65,7 +65,7 @@ def compose(task: str, overrides: Sequence[str] = ()):
 def build(cfg, run_dir: Path, episodes: int):
     """A Trainer of ``cfg`` in ``run_dir`` with ``episodes`` real episodes of the initial
     policy stored (its store, task, learner and policy are what the updates use)."""
-    from gpreps.cli import build_trainer
+    from gpreps.config import build_trainer
 
     trainer = build_trainer(cfg, run_dir)
     trainer.collect(range(episodes))
@@ -73,9 +73,9 @@ def build(cfg, run_dir: Path, episodes: int):
 
 
 def _source(cfg):
-    from gpreps.cli import _build
+    from gpreps.config import build_component
 
-    return _build(cfg.algorithm.source, "algorithm.source")
+    return build_component(cfg.algorithm.source, "algorithm.source")
 
 
 def time_update(cfg, trainer, episodes: int, seed: int = 0) -> dict[str, float]:
@@ -96,7 +96,7 @@ def time_update(cfg, trainer, episodes: int, seed: int = 0) -> dict[str, float]:
     t1 = time.perf_counter()
     keep = torch.isfinite(samples.returns)
     c, w, r = samples.contexts[keep], samples.omegas[keep], samples.returns[keep]
-    stats = trainer.learner.update(policy, c, w, r)
+    stats = trainer.learner.update(policy, c, w, r, model=samples.model)
     t2 = time.perf_counter()
     info = {**samples.info, **stats}
     out = {k: float(v) for k, v in info.items() if k.endswith("_s") and k != "fit_s"}

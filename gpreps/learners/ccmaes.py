@@ -160,13 +160,20 @@ class ContextualCMAES:
         return R - X @ beta
 
     def update(
-        self, policy: LinearGaussianPolicy, contexts: Tensor, omegas: Tensor, returns: Tensor
+        self,
+        policy: LinearGaussianPolicy,
+        contexts: Tensor,
+        omegas: Tensor,
+        returns: Tensor,
+        model: Any = None,
     ) -> dict[str, float]:
         """Update ``policy`` in place from samples of the current policy; returns statistics.
 
         Args:
             policy: the current policy (the one the samples were drawn from).
             contexts: (N, C), omegas: (N, W), returns: (N,) finite, N >= 2.
+            model: the sample source's fitted model (:class:`gpreps.interfaces.Learner`);
+                unused: C-CMA-ES learns from the samples alone.
 
         Returns:
             {"sigma", "entropy" (mean over ``contexts``), "mu_eff", "h_sigma",

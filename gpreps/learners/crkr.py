@@ -292,9 +292,16 @@ class CrKR:
         return CrKRPolicy(initial, lam=self.lam)
 
     def update(
-        self, policy: CrKRPolicy, contexts: Tensor, omegas: Tensor, returns: Tensor
+        self,
+        policy: CrKRPolicy,
+        contexts: Tensor,
+        omegas: Tensor,
+        returns: Tensor,
+        model: Any = None,
     ) -> dict[str, float]:
-        """Refit ``policy`` in place.  contexts: (N, C), omegas: (N, W), returns: (N,).
+        """Refit ``policy`` in place.  contexts: (N, C), omegas: (N, W), returns: (N,);
+        ``model`` (the sample source's fitted model, :class:`gpreps.interfaces.Learner`) is
+        unused: CrKR learns from the samples alone.
 
         Returns {"num_samples", "mean_cost", "mean_variance", "entropy"} (means over
         ``contexts``).

@@ -65,7 +65,7 @@ from gpreps.policies.upper import LinearGaussianPolicy, check_covariance_fit
 
 __all__ = ["ContextFeatures", "ContextualREPS", "DualResult", "solve_dual"]
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 # All in normalised units (returns / std(R), whitened features).
 _LOG_ETA_MIN = math.log(1e-10)
@@ -293,7 +293,7 @@ def solve_dual(returns: Tensor, features: Tensor, epsilon: float) -> DualResult:
     try:
         log_eta, theta_n, logw, kl, mismatch, note = _solve_normalised(r, phi, eps)
     except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError) as err:
-        logger.debug("REPS dual failed: %s", err)
+        log.debug("REPS dual failed: %s", err)
         return result(uniform, math.nan, zeros, False, f"dual optimisation failed: {err}")
     w = np.exp(logw)
     if not (np.isfinite(w).all() and w.sum() > 0):
@@ -305,7 +305,7 @@ def solve_dual(returns: Tensor, features: Tensor, epsilon: float) -> DualResult:
         return result(uniform, math.nan, zeros, False, f"KL={kl:.6g} exceeds epsilon={eps:.6g}")
     eta = scale * math.exp(log_eta)
     theta = scale * (P @ theta_n)
-    logger.debug("REPS dual: eta=%.6g kl=%.6g (%s)", eta, kl, note)
+    log.debug("REPS dual: eta=%.6g kl=%.6g (%s)", eta, kl, note)
     return result(w, eta, theta, True, f"{note}; KL={kl:.6g}, epsilon={eps:.6g}")
 
 
@@ -395,13 +395,20 @@ class ContextualREPS:
         return initial.copy()
 
     def update(
-        self, policy: LinearGaussianPolicy, contexts: Tensor, omegas: Tensor, returns: Tensor
+        self,
+        policy: LinearGaussianPolicy,
+        contexts: Tensor,
+        omegas: Tensor,
+        returns: Tensor,
+        model: Any = None,
     ) -> dict[str, float]:
         """Update ``policy`` in place from samples; returns statistics.
 
         Args:
             policy: the current policy (refitted in place unless the dual fails).
             contexts: (N, C), omegas: (N, W), returns: (N,).
+            model: the sample source's fitted model (:class:`gpreps.interfaces.Learner`);
+                unused: REPS learns from the samples alone.
 
         Returns:
             {"kl", "eta", "entropy" (mean over ``contexts``), "ess" (1 / sum w^2),
@@ -425,7 +432,7 @@ class ContextualREPS:
                 max_entropy_loss=self.max_entropy_loss,
             )
         else:
-            logger.warning("REPS dual failed, keeping the previous policy: %s", res.message)
+            log.warning("REPS dual failed, keeping the previous policy: %s", res.message)
         return {
             "kl": float(res.kl),
             "eta": float(res.eta),

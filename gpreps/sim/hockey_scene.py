@@ -70,9 +70,11 @@ not need it: it is an optional dependency (``gpreps[hockey]``).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import re
+import sys
 import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -84,11 +86,36 @@ from gpreps.errors import ConfigError
 __all__ = ["HockeyScene", "SceneResult", "import_pybullet", "resolve_urdf"]
 
 
-def import_pybullet():
-    """``(pybullet, pybullet_data)``, or a one-line ConfigError saying how to install them."""
+@contextlib.contextmanager
+def _quiet_fds():
+    """Send the process's file descriptors 1 and 2 to /dev/null for the block: pybullet's C
+    code prints "pybullet build time: ..." on import straight to fd 2 (past sys.stderr), a
+    stray line in a user's output and progress. Python exceptions still propagate."""
     try:
-        import pybullet
-        import pybullet_data
+        sys.stdout.flush()
+        sys.stderr.flush()
+        saved = [os.dup(1), os.dup(2)]
+    except (OSError, ValueError):  # no real fds (an embedded interpreter): nothing to hide
+        yield
+        return
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 1)
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        for fd, copy in zip((1, 2), saved):
+            os.dup2(copy, fd)
+            os.close(copy)
+
+
+def import_pybullet():
+    """``(pybullet, pybullet_data)``, or a one-line ConfigError saying how to install them.
+    pybullet's build-time line on import goes to /dev/null (`_quiet_fds`)."""
+    try:
+        with _quiet_fds():
+            import pybullet
+            import pybullet_data
     except ImportError as e:
         raise ConfigError(
             f"the hockey scene needs pybullet ({e}); install it with pip install 'gpreps[hockey]'"

@@ -42,7 +42,7 @@ sole) with no moment; its moment about the ankle is ``x_cop F_y + h F_x = tau_ba
 
     x_{cop} = (\tau_{base} - h F_x) / F_y \quad (= \tau_{ankle} / F_y \text{ for } h = 0).
 
-TASKS.md writes this as ``x_cop = -tau_ankle / F_z``: that is the 3-D convention (``z`` up,
+Its common 3-D form ``x_cop = -tau_ankle / F_z`` is written in the 3-D convention (``z`` up,
 torque about the lateral axis ``y``, which points *into* the page for ``x`` forward and ``z``
 up, i.e. clockwise-positive in our plane), and it is the same number. Check: a chain held
 still with its centre of mass at ``x_com > 0`` needs ``tau_ankle = +W x_com`` (counter-
@@ -453,7 +453,7 @@ class PlanarChain:
         """x-coordinate of the centre of pressure under the foot, relative to the ankle.
 
         ``x_cop = (tau_base - h F_x) / F_y`` (``h`` = ``ankle_height`` above the sole); with
-        ``h = 0`` this is TASKS.md's ``-tau_ankle / F_z`` (see the module docstring for the sign
+        ``h = 0`` this is the 3-D form ``-tau_ankle / F_z`` (see the module docstring for the sign
         conventions). Positive is forward (``+x``). Where ``F_y <= 0`` the foot would lift off
         and the value is meaningless (``inf`` at ``F_y = 0``); callers treat that as a fall.
 

@@ -9,6 +9,10 @@ Every algorithm of the paper shares the Trainer's loop; they differ only in the 
 ``gpreps``                :class:`ModelRollouts` (``model.py``): trajectories sampled
                           through the learned forward models
 ``gp_direct``             :class:`GPDirect` (``model.py``): a GP on R(s, omega)
+``gpreps_reward_``        :class:`RewardDecomposition` (``model.py``): a GP per reward term
+``decomposition``         on (s, omega) (the journal version's variant)
+``pilco``                 :class:`PilcoDynamics` (``pilco.py``): no samples, the fitted
+                          dynamics GP for the PILCO learner (``SampleSet.model``)
 ========================  ==============================================================
 
 A source subclasses :class:`gpreps.interfaces.SampleSource` and overrides ``draw``; it may keep
@@ -18,7 +22,14 @@ next fit continues from), so that a resumed run continues exactly.
 """
 
 from gpreps.interfaces import SampleSet, SampleSource
-from gpreps.sources.model import GaussianContexts, GPDirect, ModelRollouts, TaskContexts
+from gpreps.sources.model import (
+    GaussianContexts,
+    GPDirect,
+    ModelRollouts,
+    RewardDecomposition,
+    TaskContexts,
+)
+from gpreps.sources.pilco import PilcoDynamics
 from gpreps.sources.real import ExtraContext, RealEpisodes
 
 __all__ = [
@@ -26,7 +37,9 @@ __all__ = [
     "GPDirect",
     "GaussianContexts",
     "ModelRollouts",
+    "PilcoDynamics",
     "RealEpisodes",
+    "RewardDecomposition",
     "SampleSet",
     "SampleSource",
     "TaskContexts",

@@ -17,6 +17,13 @@ real episodes that arrived since (held out: that model never saw them); ``model_
 in the update's info is the RMSE of its predictive mean, standardised per output dimension by
 the std of the node's targets (:func:`standardised_error`), so ~0 is a perfect model and ~1 one
 that knows no more than the targets' mean. GP direct reports ``model_reward_error`` likewise.
+The same new episodes are also rolled out through the previous fit as a whole (their own contexts
+and omegas, L trajectories each): ``model_reward_bias`` is the mean of
+predicted minus true reward over them, ``model_<term>_bias`` the same for each of the task's
+:meth:`reward_terms` (a cost: > 0 the model predicts more of it than the real system paid), and
+``model_reward_pred`` / ``model_reward_true`` the two means themselves; over a run these say
+whether the models predict the reward well enough to learn from
+(``experiments/throwing_model_bias.py`` does the same for a finished run's grid).
 The first update has none (nor the first after a resume, unless every node's last fit was
 checkpointed: nodes with ``warm_start`` keep theirs in the run's checkpoint, so that a resumed
 run's fits continue exactly as the uninterrupted run's).
@@ -105,6 +112,22 @@ class GaussianContexts:
     def sample(self, n: int, generator: torch.Generator) -> torch.Tensor:
         z = torch.randn(n, self.mean.shape[0], generator=generator, dtype=torch.float64)
         return self.mean + z @ self.chol.T
+
+
+def _finite_mean(x: torch.Tensor) -> torch.Tensor:
+    """``(M,)``: the mean over dim 1 of ``x (M, L)``'s finite entries (the trajectories that did
+    not diverge); nan where none is finite."""
+    finite = torch.isfinite(x)
+    n = finite.sum(1)
+    mean = torch.where(finite, x, torch.zeros_like(x)).sum(1) / n
+    return torch.where(n > 0, mean, torch.full_like(mean, float("nan")))
+
+
+def _policy_samples(context_model, M: int, policy, generator) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(contexts (M, C), omegas (M, W))``: s_j ~ mu-hat, omega_j ~ pi(omega | s_j)."""
+    contexts = context_model.sample(M, generator)
+    with torch.no_grad():
+        return contexts, policy.sample(contexts, generator).to(torch.float64)
 
 
 def _node_data(task, episodes) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
@@ -198,6 +221,40 @@ class ModelRollouts(SampleSource):
             )
         self.graph.check(task.model_nodes, f"task {type(task).__name__}'s rollout (model_nodes)")
 
+    def reward_bias(self, task, episodes) -> dict[str, float]:
+        """``model_reward_bias``, ``model_<term>_bias``, ``model_reward_pred`` and
+        ``model_reward_true`` of the graph as last fitted on those ``episodes`` it was not
+        fitted on (module docstring); empty before the first fit or without new episodes. Its
+        trajectories' noise comes from a generator of its own, seeded by the new episodes'
+        indices: the update's samples are the same with and without it."""
+        if self._fitted_on is None:
+            return {}
+        new = [e for e in episodes if e.index not in self._fitted_on]
+        if not new:
+            return {}
+        generator = torch.Generator().manual_seed(1_000_003 * (1 + max(e.index for e in new)))
+        contexts = torch.stack([e.context for e in new]).to(torch.float64)
+        omegas = torch.stack([e.omega for e in new]).to(torch.float64)
+        true = stack_outcomes(new)
+        graph = self.graph.to(dtype=self.dtype, device=self.device)
+        with torch.no_grad():
+            c = contexts.to(self.dtype).to(self.device)
+            pred = task.rollout(graph, c, omegas.to(self.dtype).to(self.device), self.L, generator)
+            pred = {k: v.to(torch.float64).cpu() for k, v in pred.items()}
+            cl = contexts[:, None].expand(-1, self.L, -1)
+            reward_pred = task.reward(pred, cl)
+            reward_true = task.reward(true, contexts)
+            terms_pred = task.reward_terms(pred, cl)
+            terms_true = task.reward_terms(true, contexts)
+        out = {}
+        rp = _finite_mean(reward_pred)
+        out["model_reward_pred"] = float(rp.mean())
+        out["model_reward_true"] = float(reward_true.mean())
+        out["model_reward_bias"] = float((rp - reward_true).mean())
+        for name, value in terms_pred.items():
+            out[f"model_{name}_bias"] = float((_finite_mean(value) - terms_true[name]).mean())
+        return out
+
     def model_errors(self, task, episodes, data) -> dict[str, float]:
         """``model_<node>_error`` of the graph as last fitted, on the node data of those
         ``episodes`` it was not fitted on; ``data``: the node data of all ``episodes`` (the
@@ -214,31 +271,34 @@ class ModelRollouts(SampleSource):
         data = _node_data(task, episodes)
         t_data = time.perf_counter() - t0
         errors = self.model_errors(task, episodes, data)  # before the refit: held out
+        errors.update(self.reward_bias(task, episodes))  # the same, through the whole graph
         t1 = time.perf_counter()
         self.graph.fit(data)
         self._fitted_on = frozenset(e.index for e in episodes)
         t0 = time.perf_counter()
         t_fit = t_data + t0 - t1
         self.context_model.fit(torch.stack([e.context for e in episodes]), task)
-        contexts = self.context_model.sample(self.M, generator)
-        with torch.no_grad():
-            omegas = policy.sample(contexts, generator).to(torch.float64)
-            returns, dropped = self.expected_returns(task, contexts, omegas, generator)
-        return SampleSet(
-            contexts,
-            omegas,
-            returns,
-            info={
-                "samples": float(self.M),
-                "dropped_trajectories": float(dropped),
+        samples = self.resample(policy, task, generator)
+        samples.info.update(
+            {
                 "fit_s": t_fit,
                 **{f"fit_{name}_s": s for name, s in self.graph.fit_seconds.items()},
                 **self.graph.fit_info,
                 "sample_s": time.perf_counter() - t0,  # contexts, omegas, rollout, reward
-                **self.seconds,
                 **errors,
-            },
+            }
         )
+        return samples
+
+    can_resample = True
+
+    def resample(self, policy, task, generator) -> SampleSet:
+        """M new samples of ``policy`` scored through the graph as last fitted."""
+        contexts, omegas = _policy_samples(self.context_model, self.M, policy, generator)
+        with torch.no_grad():
+            returns, dropped = self.expected_returns(task, contexts, omegas, generator)
+        info = {"samples": float(self.M), "dropped_trajectories": float(dropped), **self.seconds}
+        return SampleSet(contexts, omegas, returns, info=info)
 
     def expected_returns(
         self, task, contexts: torch.Tensor, omegas: torch.Tensor, generator: torch.Generator
@@ -257,10 +317,7 @@ class ModelRollouts(SampleSource):
         dropped = int((~finite).sum())
         if dropped:
             log.warning("dropped %d predicted trajectories with non-finite states", dropped)
-        n = finite.sum(1)
-        returns = torch.where(finite, r, torch.zeros_like(r)).sum(1) / n
-        returns = torch.where(n > 0, returns, torch.full_like(returns, float("nan")))
-        return returns, dropped
+        return _finite_mean(r), dropped
 
 
 class GPDirect(SampleSource):
@@ -290,24 +347,77 @@ class GPDirect(SampleSource):
         self._gp = None  # the last fit, and the episode indices it saw
         self._fitted_on: frozenset[int] = frozenset()
 
+    def targets(self, episodes, task) -> torch.Tensor:
+        """What the GP learns of each episode, ``(N, K)``: here the reward (K = 1)."""
+        return torch.tensor([[e.reward] for e in episodes], dtype=torch.float64)
+
+    def returns(self, predicted: torch.Tensor) -> torch.Tensor:
+        """The predicted return ``(M,)`` from the GP's predictive mean ``(M, K)``."""
+        return predicted[:, 0]
+
     def draw(self, episodes, policy, task, generator) -> SampleSet:
         X = torch.cat(
             [torch.stack([e.context for e in episodes]), torch.stack([e.omega for e in episodes])],
             -1,
         ).to(torch.float64)
-        y = torch.tensor([[e.reward] for e in episodes], dtype=torch.float64)
+        y = self.targets(episodes, task)
         info = {"samples": float(self.M)}
         new = torch.tensor([e.index not in self._fitted_on for e in episodes], dtype=torch.bool)
         if self._gp is not None and bool(new.any()):  # held out: the last fit never saw them
             with torch.no_grad():
                 pred, _ = self._gp.predict(X[new])
-            scale = y.std(0) if y.shape[0] > 1 else torch.zeros(1)
+            scale = y.std(0) if y.shape[0] > 1 else torch.zeros(y.shape[1])
             info["model_reward_error"] = standardised_error(pred, y[new], scale)
         gp = self.gp_factory(name="reward").fit(X, y)
         self._gp, self._fitted_on = gp, frozenset(e.index for e in episodes)
         self.context_model.fit(X[:, : task.context_dim], task)
-        contexts = self.context_model.sample(self.M, generator)
+        samples = self.resample(policy, task, generator)
+        samples.info.update(info)
+        return samples
+
+    can_resample = True
+
+    def resample(self, policy, task, generator) -> SampleSet:
+        """M new samples of ``policy`` scored by the reward GP as last fitted."""
+        contexts, omegas = _policy_samples(self.context_model, self.M, policy, generator)
         with torch.no_grad():
-            omegas = policy.sample(contexts, generator).to(torch.float64)
-            mean, _ = gp.predict(torch.cat([contexts, omegas], -1))
-        return SampleSet(contexts, omegas, mean[:, 0], info=info)
+            mean, _ = self._gp.predict(torch.cat([contexts, omegas], -1))
+        return SampleSet(contexts, omegas, self.returns(mean), info={"samples": float(self.M)})
+
+
+class RewardDecomposition(GPDirect):
+    """GPREPS (reward decomposition), the journal version's learner between GP direct and
+    GPREPS: one GP per term of the task's :meth:`~gpreps.tasks.base.Task.reward_terms` learns
+    that cost from (s, omega) of the real episodes (throwing: the target error, the joint-limit
+    penalty and the torque cost); a sample's return is minus the sum of the predicted costs.
+    ``model_reward_error`` standardises each term by its own spread. Args as
+    :class:`GPDirect`; the task must have reward terms (checked before any episode) whose
+    negated sum is its reward (checked on every draw against the recorded rewards)."""
+
+    def check(self, task) -> None:
+        from gpreps.tasks.base import Task
+
+        if type(task).reward_terms is Task.reward_terms:
+            raise ConfigError(
+                f"algorithm gpreps_reward_decomposition needs a task with reward_terms; task "
+                f"{type(task).__name__} has none"
+            )
+
+    def targets(self, episodes, task) -> torch.Tensor:
+        """``(N, K)``: the K reward terms of each episode; their negated sum must be the
+        episode's recorded reward (else the decomposition would learn another objective)."""
+        contexts = torch.stack([e.context for e in episodes]).to(torch.float64)
+        terms = task.reward_terms(stack_outcomes(episodes), contexts)
+        y = torch.stack([v.to(torch.float64) for v in terms.values()], -1)
+        reward = torch.tensor([e.reward for e in episodes], dtype=torch.float64)
+        if not torch.allclose(-y.sum(-1), reward, rtol=1e-6, atol=1e-6):
+            bad = int((-y.sum(-1) - reward).abs().argmax())
+            raise ConfigError(
+                f"task {type(task).__name__}'s reward_terms {list(terms)} do not sum to minus "
+                f"its reward (episode {episodes[bad].index}: {float(-y[bad].sum())} vs "
+                f"{float(reward[bad])})"
+            )
+        return y
+
+    def returns(self, predicted: torch.Tensor) -> torch.Tensor:
+        return -predicted.sum(-1)

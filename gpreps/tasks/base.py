@@ -10,8 +10,10 @@ must override:
 may override:
     ``execute`` (one real episode; default: ``simulate`` with a batch of one),
     ``flags`` (task flags such as ``fell``), ``metrics`` (further per-episode numbers),
+    ``reward_terms`` (the reward's costs, for the model diagnostics),
     ``sample_contexts`` (default: uniform in the box),
-    ``eval_contexts`` (default: a grid over the box), ``outcome_depends_on_context`` (False
+    ``eval_contexts`` (default: a grid over the box), ``eval_sets`` (further named sets of
+    evaluation contexts, default none), ``outcome_depends_on_context`` (False
     allows REPS + extra context).
 
 A task GPREPS can learn forward models of subclasses :class:`ModelBasedTask` and also
@@ -95,6 +97,13 @@ class Task(ABC):
         u = torch.rand(n, self.context_dim, generator=generator, dtype=torch.float64)
         return self.context_low + u * (self.context_high - self.context_low)
 
+    def eval_sets(self) -> dict[str, torch.Tensor]:
+        """Further fixed sets of evaluation contexts, ``{name: (E_k, C)}`` inside the box,
+        reported beside :meth:`eval_contexts` (the Trainer's ``eval_<name>_error``, ...;
+        ``gpreps-eval --set NAME``): e.g. the context distribution a paper evaluated on.
+        Default none."""
+        return {}
+
     def eval_contexts(self) -> torch.Tensor:
         """The fixed evaluation contexts ``(E, C)``: a grid spanning the context box."""
         axes = [
@@ -164,6 +173,12 @@ class Task(ABC):
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
         """The task's accuracy metric (lower is better): ``(B...,)``."""
 
+    def reward_terms(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The reward's costs ``{name: (B...,)}``, minus their sum being the reward, where the
+        reward is such a sum (GPREPS's model diagnostics report each term's predicted and true
+        value, ``model_<name>_bias``); default none."""
+        return {}
+
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """Task flags (e.g. ``{"fell": (B...,)}`` in {0, 1}); default none."""
         return {}
@@ -205,6 +220,13 @@ class ModelBasedTask(Task):
         (M, W)`` through the fitted ``graph``: fields ``(M, L, ...)``. Trajectory l of sample j
         uses ``contexts[j]`` and ``omegas[j]`` only, with noise drawn per trajectory from
         ``generator``; every node of :attr:`model_nodes` is used."""
+
+    def true_node(self, name: str):
+        """The simulator's own answer for node ``name``, as a
+        :class:`~gpreps.models.graph.KnownNode` of the same inputs and outputs as the learned
+        one: put in the graph in place of the learned node, it measures what learning that
+        piece costs (``experiments/true_nodes.py``). Optional; default: not available."""
+        raise NotImplementedError(f"{type(self).__name__} gives no simulator node {name!r}")
 
     def training_data(
         self, contexts: torch.Tensor, omegas: torch.Tensor, outcome: Outcome

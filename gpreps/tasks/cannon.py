@@ -101,10 +101,17 @@ class CannonTask(ModelBasedTask):
         b0 = self.launch_state(torch.stack([angle, speed], -1))
         return {"ball": self.flight(b0)}
 
+    def reward_terms(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``error`` (m) and ``speed`` (speed_cost |v_0|^2); the reward is minus their sum."""
+        v0 = outcome["ball"][..., 0, 2:4]
+        return {
+            "error": self.error(outcome, contexts),
+            "speed": self.speed_cost * (v0 * v0).sum(-1),
+        }
+
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        ball = outcome["ball"]
-        v0 = ball[..., 0, 2:4]
-        return -self.error(outcome, contexts) - self.speed_cost * (v0 * v0).sum(-1)
+        terms = self.reward_terms(outcome, contexts)
+        return -terms["error"] - terms["speed"]
 
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
         return ball_path_error(outcome["ball"], contexts)
@@ -118,6 +125,23 @@ class CannonTask(ModelBasedTask):
         if name == "flight":
             return ball[:, :-1].reshape(-1, 4), ball[:, 1:].reshape(-1, 4)
         raise KeyError(f"CannonTask has no forward-model node {name!r} (release, flight)")
+
+    def true_node(self, name: str):
+        """The simulator's answer: ``release`` the noise-free launch state of omega,
+        ``flight`` one ``dt`` of the drag-free flight."""
+        from gpreps.models.graph import KnownNode
+
+        task = self
+
+        class TrueNode(KnownNode):
+            def function(self, X: torch.Tensor) -> torch.Tensor:
+                if name == "release":
+                    return task.launch_state(X)
+                return task.flight(X)[..., 1, :]
+
+        if name not in self.model_nodes:
+            raise KeyError(f"CannonTask has no forward-model node {name!r} (release, flight)")
+        return TrueNode(name)
 
     def rollout(self, graph, contexts, omegas, L: int, generator) -> Outcome:
         """Sample L ball paths per (context, omega) through the graph: ``ball (M, L, T+1, 4)``."""
@@ -134,7 +158,7 @@ class CannonTask(ModelBasedTask):
     def figure(self, policy, targets: int = 5):
         """The policy mean's ball paths (noise-free launch) for ``targets`` evaluation
         contexts spread over the grid, with the targets marked."""
-        from gpreps.plots import cannon_figure
+        from gpreps.tasks.figures import cannon_figure
 
         grid = self.eval_contexts()
         idx = torch.linspace(0, grid.shape[0] - 1, min(int(targets), grid.shape[0]))

@@ -31,13 +31,11 @@ Exploration (:meth:`HockeyTask.initial_policy`), per omega entry in physical uni
 ``initial_goal_std`` (rad), ``initial_goal_vel_std`` (rad/s), ``initial_tau_std`` (a fraction
 of ``demo_duration``). At the final pose joints 1 and 7 (and 5) turn the blade, i.e. the aim, by
 1 rad/rad, joint 2 lifts the blade by 0.62 m/rad and joint 1's velocity sets the racket's speed
-along the aim (0.63 m/s per rad/s), hence the defaults: 50 shots sampled at the grid centre
-fan out over 37-51 degrees (10 to 90%; the target starts span 24-62), 98% strike the shooter,
-26% hit the target and move it 0.06-1.4 m, the blade's lower edge stays >= 2 mm above the
-floor (6-25 mm at the strike) and no trajectory is clipped. The mean hits the target for the
-three target starts on the aim line (eval hit rate 0.33, eval_error 0.52 m). CMA-ES on omega
-per evaluation context reaches a mean error of 5 mm (at most 2.3 cm), every context hit
-(``experiments/hockey_oracle.py``).
+along the aim (0.63 m/s per rad/s); the defaults are scaled to these, so that shots sampled
+from the initial policy fan out over the directions of the target starts while the blade stays
+between the floor and the puck's top and no trajectory is clipped (what sampled shots, the
+initial mean and CMA-ES per evaluation context, ``experiments/hockey_oracle.py``, achieve:
+docs/design/hockey.md).
 
 Reward (paper): ``r = -distance_weight * min_t ||p_shooter(t) - p_target(t)||^2 -
 travel_weight * (d* - d)^2`` (:meth:`HockeyTask.min_distance`: the closest approach between
@@ -117,6 +115,10 @@ def hermite_upsample(y: torch.Tensor, yd: torch.Tensor, dt: float, n: int) -> to
     return torch.cat([fine.reshape(-1, y.shape[-1]), y[-1:]], 0)
 
 
+CONTEXT_SHAPES = ("box", "disc")
+"""The training context distributions of hockey (``context_shape``)."""
+
+
 class HockeyTask(ModelBasedTask):
     """Robot hockey (module docstring). A noise-free simulator (``batch_execution``) unless
     ``tracking`` is enabled (then the observation noise is drawn from the generator)."""
@@ -183,6 +185,12 @@ class HockeyTask(ModelBasedTask):
         distance_weight: float = 1.0,
         travel_weight: float = 1.0,
         hit_tolerance: float = 0.001,
+        # the context distribution and the paper's evaluation sets
+        context_shape: str = "box",
+        disc_centre: Sequence[float] = (2.0, 1.0),
+        disc_radius: float = 0.5,
+        journal_box: Sequence[Sequence[float]] = ((1.5, 0.5, 0.0), (2.5, 1.0, 1.0)),
+        eval_set_size: int = 24,
         # the forward models (GPREPS)
         model_stride: int = 5,
         strike_distance: float = 0.2,
@@ -194,6 +202,9 @@ class HockeyTask(ModelBasedTask):
         super().__init__(context_names, context_low, context_high, eval_grid)
         if self.context_dim != 3:
             raise ConfigError(f"context_names={list(context_names)} must name [b_x, b_y, d*]")
+        self._set_context_distribution(
+            context_shape, disc_centre, disc_radius, journal_box, eval_set_size
+        )
         self.control_dt = float(control_dt)
         if int(substeps) < 1:
             raise ConfigError(f"substeps={substeps!r} must be >= 1")
@@ -357,6 +368,66 @@ class HockeyTask(ModelBasedTask):
         return self.params.names
 
     # -- contexts ----------------------------------------------------------------------
+    def _set_context_distribution(self, shape, centre, radius, journal_box, size) -> None:
+        if shape not in CONTEXT_SHAPES:
+            raise ConfigError(
+                f"context_shape={shape!r} is unknown; allowed: {list(CONTEXT_SHAPES)}"
+            )
+        self.context_shape = shape
+        self.disc_centre = torch.tensor([float(v) for v in centre], dtype=torch.float64)
+        self.disc_radius = float(radius)
+        lo, hi = self.context_low[:2], self.context_high[:2]
+        if self.disc_centre.shape != (2,) or not (self.disc_radius > 0):
+            raise ConfigError(
+                f"disc_centre={list(centre)!r} must be [b_x, b_y] and disc_radius={radius!r} > 0"
+            )
+        if bool((self.disc_centre - self.disc_radius < lo - 1e-9).any()) or bool(
+            (self.disc_centre + self.disc_radius > hi + 1e-9).any()
+        ):
+            raise ConfigError(
+                f"the disc (centre {list(centre)}, radius {radius}) must lie inside the context "
+                f"box's targets [{lo.tolist()}, {hi.tolist()}]"
+            )
+        jb = torch.tensor([[float(v) for v in row] for row in journal_box], dtype=torch.float64)
+        if jb.shape != (2, 3) or bool((jb[0] > jb[1]).any()):
+            raise ConfigError(f"journal_box={journal_box!r} must be [[low x3], [high x3]]")
+        jb = torch.stack(
+            [torch.maximum(jb[0], self.context_low), torch.minimum(jb[1], self.context_high)]
+        )
+        if bool((jb[0] > jb[1]).any()):
+            raise ConfigError(f"journal_box={journal_box!r} does not meet the context box")
+        self.journal_box = jb  # clipped to the context box
+        if int(size) < 1:
+            raise ConfigError(f"eval_set_size={size!r} must be >= 1")
+        self.eval_set_size = int(size)
+
+    def _in_disc(self, u: torch.Tensor) -> torch.Tensor:
+        """``(n, 3)`` uniform in [0, 1)^3 -> contexts with the target uniform in the disc and
+        d* uniform over the box's range."""
+        r = self.disc_radius * u[:, 0].sqrt()
+        phi = 2 * math.pi * u[:, 1]
+        xy = self.disc_centre + torch.stack([r * torch.cos(phi), r * torch.sin(phi)], -1)
+        lo, hi = self.context_low[2], self.context_high[2]
+        return torch.cat([xy, (lo + u[:, 2] * (hi - lo))[:, None]], -1)
+
+    def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """mu(s): uniform over the box (``context_shape: box``) or, ``disc``, the target
+        uniform within ``disc_radius`` of ``disc_centre`` (the AAAI text's "within 0.5 m of
+        [2, 1] m") and d* uniform over its range."""
+        if self.context_shape == "box":
+            return super().sample_contexts(n, generator)
+        return self._in_disc(torch.rand(n, 3, generator=generator, dtype=torch.float64))
+
+    def eval_sets(self) -> dict[str, torch.Tensor]:
+        """``disc``: the AAAI text's distribution (target within ``disc_radius`` of
+        ``disc_centre``, d* over its range); ``journal``: the journal version's box
+        (``journal_box``, clipped to the context box); ``eval_set_size`` fixed contexts each
+        (a scrambled Sobol sequence with a fixed seed, the same in every run)."""
+        sobol = torch.quasirandom.SobolEngine(3, scramble=True, seed=0)
+        u = sobol.draw(self.eval_set_size, dtype=torch.float64)
+        lo, hi = self.journal_box
+        return {"disc": self._in_disc(u), "journal": lo + u * (hi - lo)}
+
     def check_contexts(self, contexts: torch.Tensor, name: str = "contexts") -> None:
         """Shape (base class), then the box: a ConfigError naming the first value outside."""
         super().check_contexts(contexts, name)
@@ -608,8 +679,8 @@ class HockeyTask(ModelBasedTask):
         indices ``(4,)`` (start, the racket's first touch of the shooter, the pucks' first
         touch, the end; the middle ones at 1/3 and 2/3 of the movement, resp. half the
         episode, where that contact did not happen) and the RGB frames ``(4, H, W, 3)`` (the
-        true pucks), the first two seen from above the robot, the last two from above the
-        target's start."""
+        true pucks), the first two seen from above the robot, the last two from farther up,
+        over the robot and the pucks together (the robot in view gives the scale)."""
         import numpy as np
 
         true = self.true_pucks(outcome)
@@ -628,13 +699,14 @@ class HockeyTask(ModelBasedTask):
         b = [float(context[0]), float(context[1])]
         u = self.aim_direction(b).tolist()
         robot_view = {"target_at": (0.35, -0.15, 0.05), "distance": 1.6, "pitch": -65.0}
-        # the pucks' part of the play: the target's start and both pucks in the last frames
-        pts = np.concatenate([np.array([b]), sh[2:], tg[2:]])
+        # the pucks' part of the play: the target's start, both pucks in the last frames and the
+        # robot's base, so that the robot stays in the picture as the scale
+        pts = np.concatenate([np.array([b, [0.0, 0.0]]), sh[2:], tg[2:]])
         lo, hi = pts.min(0), pts.max(0)
         span = float(np.linalg.norm(hi - lo))
         target_view = {
             "target_at": (*((lo + hi) / 2).tolist(), 0.0),
-            "distance": min(max(1.6 + 1.4 * span, 1.8), 4.5),
+            "distance": min(max(1.0 + 1.2 * span, 2.4), 6.0),
             "pitch": -65.0,
         }
         yaw = math.degrees(math.atan2(u[1], u[0])) - 90.0  # the shot runs up the frame
@@ -653,9 +725,6 @@ class HockeyTask(ModelBasedTask):
         around it. The episodes run with :meth:`simulate` (tracked: the noise of a fixed
         generator) and are drawn in the scene's rendering client afterwards: nothing here
         changes the task's state or any later outcome."""
-        import matplotlib
-
-        matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
         ctx = torch.tensor(

@@ -25,9 +25,9 @@ the Trainer's fixed evaluation generator draws their start states, the same at e
 of a run.
 
 Forward model (GPREPS, ``conf/model/pendulum.yaml``): one node ``dynamics`` ``(x_t, u_t) ->
-x_{t+1}`` learned from the steps before a fall. PILCO (:mod:`gpreps.learners.pilco`) uses the
-same node data and the state-feedback attributes below (``state_dim``, ``start_mean``,
-``start_cov``, ``Q``, ``gains``).
+x_{t+1}`` learned from the steps before a fall. PILCO (:mod:`gpreps.learners.pilco`; its dynamics
+GP: :mod:`gpreps.sources.pilco`) uses the same node data and the state-feedback attributes
+below (``state_dim``, ``start_mean``, ``start_cov``, ``Q``, ``gains``).
 
 Outcome fields (``B`` episodes, ``T`` steps): ``q``, ``qd`` ``(B, T+1, 4)``, ``u`` ``(B, T, 4)``,
 ``alive`` ``(B, T+1)`` (1 while every link has stayed within ``fall_angle``), ``fell`` ``(B,)``.
@@ -302,7 +302,7 @@ class PendulumTask(ModelBasedTask):
     def figure(self, policy, starts: int = 5):
         """Link angles from the vertical and torques of the policy mean from ``starts`` fixed
         start states."""
-        from gpreps.plots import pendulum_figure
+        from gpreps.tasks.figures import pendulum_figure
 
         contexts = torch.zeros(starts, 0, dtype=torch.float64)
         with torch.no_grad():

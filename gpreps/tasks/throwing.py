@@ -1,4 +1,4 @@
-"""Ball throwing with a 4-link planar robot that must keep its balance (paper Fig. 2 and 3).
+"""Ball throwing with a 4-link planar robot within human-like joint limits (paper Fig. 2 and 3).
 
 The robot (ankle, knee, hip, shoulder; :class:`gpreps.sim.planar_chain.PlanarChain`) starts
 upright at rest. One DMP per joint (``dmp_weights`` basis functions each, goal = upright, goal
@@ -9,25 +9,39 @@ flies with gravity and quadratic drag for ``flight_time`` s, recorded every ``ba
 
 omega (41): the DMP shape weights (joint-major, 4 x 10) and t_r. Context s = target (x, y).
 
-Reward (paper):  r = -min_t ||b_t - s|| - c1 sum_t f_c(x_t) - c2 sum_t u_t^T H u_t
-(:meth:`reward_terms`) with H = diag(1 / torque_limit^2) (``energy_cost`` = c2) and f_c the
-squared distance (m) of a balance point outside the foot [-heel, toe] (``fall_penalty`` = c1),
-chosen by ``balance``:
+Reward (the journal version of the paper, Kupcsik et al., Artificial Intelligence 247, 2017; the
+AAAI text writes the same three terms with the weights unnamed):
 
-* ``com`` (default): the whole-body centre of mass, a function of the robot's state as the
-  paper's f_c(x_t) is (the CoP is not: it needs the accelerations);
-* ``capture_point``: x_com + xd_com / sqrt(g / y_com) (linear inverted pendulum), state-only
-  too, stricter than the CoM for fast motions;
-* ``cop``: the centre of pressure from the recorded (q, qd) (accelerations as finite
+    r = -c1 min_t ||b_t - s|| - c2 sum_t f_c(x_t) - c3 sum_t u_t^T u_t
+
+(:meth:`reward_terms`; c1 = ``error_weight``, c2 = ``penalty_weight``, c3 = ``torque_cost``, torques
+in N m). The penalty f_c is chosen by ``penalty``:
+
+* ``joint_limits`` (default, the journal's): f_c(x) = (x - x_l)^T I_l (x - x_l) + (x - x_u)^T I_u
+  (x - x_u) with x = (q, qd), the lower / upper limits x_l = (``q_lower``, -``qd_limit``), x_u =
+  (``q_upper``, ``qd_limit``) and I_l, I_u the 0/1 diagonals of the violated ones: a quadratic
+  penalty on leaving a human-like range of joint angles and speeds (:meth:`limit_violation`);
+* ``com``, ``capture_point``, ``cop``: the squared distance (m) of a balance point outside the foot
+  [-heel, toe] (:meth:`balance_excess`): a harder whole-body variant, our reading of the AAAI
+  text's "a punishment term to prevent the robot from falling over" before the journal was at
+  hand. ``com`` is the whole-body centre of mass (a function of the state, as f_c(x_t) is);
+  ``capture_point`` x_com + xd_com / sqrt(g / y_com) (linear inverted pendulum), stricter for fast
+  motions; ``cop`` the centre of pressure from the recorded (q, qd) (accelerations as finite
   differences over ``control_dt``; where the vertical ground force is <= 0 the foot lifts off and
   the CoP counts as ``liftoff_cop`` m beyond the toe): the strictest, a flat foot that must not
   tip.
 
-Whatever the measure, `flags` reports ``fell`` (the chosen measure left the foot) and
-``cop_fell`` (the CoP did), and `metrics` the largest excess of both (m) and the error of the
-far targets (``far_region``) apart from the rest. All measures are functions of the recorded
-(q, qd) trajectory only, so the reward is the same function of real and of predicted
-trajectories. The outcome does not depend on the context (the throw does not know the target).
+Whatever the penalty, `flags` reports ``limits`` (a joint limit was violated), ``fell`` (the
+``balance`` measure, the CoM by default, left the foot) and ``cop_fell`` (the CoP did), and
+`metrics` the summed limit violation, the largest excess of the balance measure and of the CoP
+(m), and the error of the far targets (``far_region``) apart from the rest. All are functions of
+the recorded (q, qd, u) trajectory only, so the reward is the same function of real and of
+predicted trajectories. The outcome does not depend on the context (the throw does not know
+the target).
+
+Stochastic release (the journal's experiment): ``release_noise`` = alpha adds Gaussian noise of
+std alpha (7.5 cm, 7.5 cm, 30 cm/s, 30 cm/s) to the ball's state (x, y, vx, vy) as it leaves the
+hand (from the simulation's generator; 0, the default, is the noise-free task).
 
 Release: the ball leaves the hand at exactly t_r: the joint state at t_r is interpolated
 linearly within its control step (`state_at`), so the landing, and the reward, are continuous
@@ -35,7 +49,12 @@ in t_r. The release GP learns from that interpolated state.
 
 Forward models (paper): robot dynamics (q, qd, u)_t -> (q, qd)_{t+1}; release
 (q, qd)(t_r) -> ball state b_0 = (x, y, vx, vy); ball flight b_k -> b_{k+1}. The controller
-(a known function) is in the loop of every predicted step.
+(a known function) is in the loop of every predicted step. ``robot_model: tracking`` learns the
+robot differently: the DMP's reference (q_des, qd_des) is an exact function of omega, so the
+dynamics node learns only the tracking error around it, (e, u - u_cmd, q)_t -> e_{t+1} with
+e = (q, qd) - (q_des, qd_des) and u - u_cmd the part of the commanded torque the saturation cut
+off; a predicted throw is the reference plus the predicted error, and away from the data
+(the GP's prior mean) it tracks the reference.
 
 Initial policy: the DMP imitates a hand-made overhand throw (``demo_*``: a backward wind-up bump
 and a forward swing bump of the shoulder, with a forward lean of the hip during the swing,
@@ -45,8 +64,9 @@ ankle, knee, hip, shoulder; the late basis functions act through a small phase, 
 weights need larger steps for the same motion, see :meth:`weight_response`); the release
 time's is ``initial_release_std`` s.
 
-Why the defaults are what they are (the balance measure, the lean, the exploration, c1, c2,
-the oracle that shows every grid target is reachable), with the measurements: docs/throwing.md.
+Why the defaults are what they are (the penalty and its limits, the lean, the exploration, the
+weights, the oracle that shows which grid targets are reachable), with the measurements:
+docs/design/throwing.md.
 
 Symbols: n = 4 joints, T = ``duration / control_dt`` control steps, Tb = ``flight_time /
 ball_dt`` ball samples; outcome fields ``q, qd: (B..., T+1, 4)``, ``u: (B..., T, 4)``,
@@ -68,7 +88,17 @@ from gpreps.sim.planar_chain import PlanarChain
 from gpreps.tasks.base import ModelBasedTask, Outcome, ball_path_error, before_landing
 
 BALANCE_MEASURES = ("com", "capture_point", "cop")
-"""Balance measures of the f_c term (``balance`` in the task YAML; module docstring)."""
+"""Balance measures (``balance`` in the task YAML: the ``fell`` flag; module docstring)."""
+
+ROBOT_MODELS = ("dynamics", "tracking")
+"""What the ``dynamics`` node learns (``robot_model`` in the task YAML; module docstring)."""
+
+RELEASE_NOISE_STD = (0.075, 0.075, 0.3, 0.3)
+"""Std of the ball's state (x, y, vx, vy) at release per unit ``release_noise`` (alpha): 7.5 cm
+and 30 cm/s (the journal version's stochastic release)."""
+
+PENALTIES = ("joint_limits", *BALANCE_MEASURES)
+"""The f_c term of the reward (``penalty`` in the task YAML; module docstring)."""
 
 
 def _bump(t: torch.Tensor, start: float, end: float) -> torch.Tensor:
@@ -91,7 +121,7 @@ def landing_x(ball: torch.Tensor) -> torch.Tensor:
 
 class ThrowingTask(ModelBasedTask):
     outcome_depends_on_context = False
-    batch_execution = True  # a noise-free simulator
+    batch_execution = True  # a noise-free simulator (not with release_noise: see __init__)
     model_nodes = ("dynamics", "release", "flight")
 
     def __init__(
@@ -108,7 +138,7 @@ class ThrowingTask(ModelBasedTask):
         substeps: int = 3,
         kp: Sequence[float] = (400.0, 400.0, 400.0, 400.0),
         kd: Sequence[float] = (40.0, 40.0, 40.0, 40.0),
-        torque_limit: Sequence[float] = (400.0, 400.0, 300.0, 150.0),
+        torque_limit: Sequence[float] = (600.0, 600.0, 450.0, 225.0),
         dmp_weights: int = 10,
         heel: float = 0.1,
         toe: float = 0.2,
@@ -116,16 +146,23 @@ class ThrowingTask(ModelBasedTask):
         drag: float = 0.01,
         flight_time: float = 3.0,
         ball_dt: float = 0.05,
-        fall_penalty: float = 100.0,
-        energy_cost: float = 0.004,
+        penalty: str = "joint_limits",
+        q_lower: Sequence[float] = (-0.35, -0.09, -2.09, -4.19),
+        q_upper: Sequence[float] = (0.87, 2.36, 0.52, 2.09),
+        qd_limit: Sequence[float] = (15.0, 15.0, 10.0, 20.0),
+        error_weight: float = 100.0,
+        penalty_weight: float = 1000.0,
+        torque_cost: float = 1e-8,
         demo_windup_amplitude: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
-        demo_swing_amplitude: Sequence[float] = (0.0, 0.0, 0.15, 1.0),
+        demo_swing_amplitude: Sequence[float] = (0.0, 0.0, 0.2, 1.0),
         demo_windup: Sequence[float] = (0.2, 1.0),
         demo_swing: Sequence[float] = (0.7, 1.5),
         demo_release: float = 0.8,
         initial_weight_std: float | Sequence[float] = (0.005, 0.005, 0.02, 0.15),
         initial_release_std: float = 0.07,
         balance: str = "com",
+        robot_model: str = "dynamics",
+        release_noise: float = 0.0,
         far_region: Sequence[float] = (13.0, 3.0),
     ) -> None:
         super().__init__(context_names, context_low, context_high, eval_grid)
@@ -146,8 +183,38 @@ class ThrowingTask(ModelBasedTask):
         self.drag = float(drag)
         self.ball_dt = float(ball_dt)
         self.ball_steps = int(round(flight_time / ball_dt))
-        self.fall_penalty = float(fall_penalty)
-        self.energy_cost = float(energy_cost)
+        if penalty not in PENALTIES:
+            raise ConfigError(f"penalty={penalty!r} is unknown; allowed: {list(PENALTIES)}")
+        self.penalty = penalty
+        limits = {"q_lower": q_lower, "q_upper": q_upper, "qd_limit": qd_limit}
+        for key, value in limits.items():
+            v = [float(x) for x in value]
+            if len(v) != 4 or not all(math.isfinite(x) for x in v):
+                raise ConfigError(
+                    f"{key}={list(value)!r} needs 4 finite values (ankle .. shoulder)"
+                )
+            limits[key] = torch.tensor(v, dtype=torch.float64)
+        if not bool((limits["q_lower"] < limits["q_upper"]).all()) or not bool(
+            (limits["q_lower"] <= 0).all() and (limits["q_upper"] >= 0).all()
+        ):
+            raise ConfigError(
+                f"q_lower={list(q_lower)} and q_upper={list(q_upper)} must hold the upright "
+                "start q = 0 (q_lower <= 0 <= q_upper, q_lower < q_upper)"
+            )
+        if not bool((limits["qd_limit"] > 0).all()):
+            raise ConfigError(f"qd_limit={list(qd_limit)} must be > 0")
+        self.x_lower = torch.cat([limits["q_lower"], -limits["qd_limit"]])  # (8,)
+        self.x_upper = torch.cat([limits["q_upper"], limits["qd_limit"]])
+        for key, value in (
+            ("error_weight", error_weight),
+            ("penalty_weight", penalty_weight),
+            ("torque_cost", torque_cost),
+        ):
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"{key}={value!r} must be finite and >= 0")
+        self.error_weight = float(error_weight)
+        self.penalty_weight = float(penalty_weight)
+        self.torque_cost = float(torque_cost)
         self.demo = dict(
             windup_amplitude=list(demo_windup_amplitude),
             swing_amplitude=list(demo_swing_amplitude),
@@ -175,6 +242,15 @@ class ThrowingTask(ModelBasedTask):
         if balance not in BALANCE_MEASURES:
             raise ConfigError(f"balance={balance!r} is unknown; allowed: {list(BALANCE_MEASURES)}")
         self.balance = balance
+        if robot_model not in ROBOT_MODELS:
+            raise ConfigError(
+                f"robot_model={robot_model!r} is unknown; allowed: {list(ROBOT_MODELS)}"
+            )
+        self.robot_model = robot_model
+        if not (math.isfinite(release_noise) and release_noise >= 0):
+            raise ConfigError(f"release_noise={release_noise!r} must be finite and >= 0")
+        self.release_noise = float(release_noise)
+        self.batch_execution = self.release_noise == 0  # batched episodes only without noise
         self.episode_duration = float(duration)
 
     # -- sizes -------------------------------------------------------------------------
@@ -252,12 +328,16 @@ class ThrowingTask(ModelBasedTask):
         y0 = torch.zeros(*omegas.shape[:-1], 4, dtype=omegas.dtype, device=omegas.device)
         return self.params.rollout(omegas, y0)
 
-    def control(self, q, qd, q_des, qd_des, qdd_des) -> torch.Tensor:
-        """The lower-level policy: PD tracking of the DMP with inverse-dynamics feed-forward
-        (computed torque: u = M(q) (qdd_des + PD) + C(q, qd) qd + g(q)), saturated at the
-        joints' torque limits."""
+    def command(self, q, qd, q_des, qd_des, qdd_des) -> torch.Tensor:
+        """The lower-level policy's torque before saturation: PD tracking of the DMP with
+        inverse-dynamics feed-forward (computed torque: u = M(q) (qdd_des + PD) + C(q, qd) qd +
+        g(q))."""
         acc = qdd_des + self.controller(q, qd, q_des, qd_des)
-        u = self.chain.inverse_dynamics(q, qd, acc)
+        return self.chain.inverse_dynamics(q, qd, acc)
+
+    def control(self, q, qd, q_des, qd_des, qdd_des) -> torch.Tensor:
+        """The lower-level policy: :meth:`command` saturated at the joints' torque limits."""
+        u = self.command(q, qd, q_des, qd_des, qdd_des)
         lim = self.torque_limit.to(u)
         return torch.maximum(torch.minimum(u, lim), -lim)
 
@@ -265,25 +345,30 @@ class ThrowingTask(ModelBasedTask):
         """Ball state in the hand ``(B..., 4)``: tip position and velocity."""
         return torch.cat([self.chain.tip_position(q), self.chain.tip_velocity(q, qd)], -1)
 
-    def ball_flight(self, b0: torch.Tensor) -> torch.Tensor:
-        """True flight with drag from ``b0 (B..., 4)``: ``(B..., Tb+1, 4)`` every ball_dt."""
+    def flight_step(self, b: torch.Tensor) -> torch.Tensor:
+        """The true flight with drag over one ``ball_dt`` from ``b (B..., 4)`` (5 RK4 steps)."""
         sub = 5
         h = self.ball_dt / sub
-        g = torch.tensor([0.0, -self.gravity], dtype=b0.dtype, device=b0.device)
+        g = torch.tensor([0.0, -self.gravity], dtype=b.dtype, device=b.device)
 
         def f(b):
             v = b[..., 2:]
             a = g - self.drag * v.norm(dim=-1, keepdim=True) * v
             return torch.cat([v, a], -1)
 
+        for _ in range(sub):
+            k1 = f(b)
+            k2 = f(b + 0.5 * h * k1)
+            k3 = f(b + 0.5 * h * k2)
+            k4 = f(b + h * k3)
+            b = b + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+        return b
+
+    def ball_flight(self, b0: torch.Tensor) -> torch.Tensor:
+        """True flight with drag from ``b0 (B..., 4)``: ``(B..., Tb+1, 4)`` every ball_dt."""
         b, path = b0, [b0]
         for _ in range(self.ball_steps):
-            for _ in range(sub):
-                k1 = f(b)
-                k2 = f(b + 0.5 * h * k1)
-                k3 = f(b + 0.5 * h * k2)
-                k4 = f(b + h * k3)
-                b = b + (h / 6) * (k1 + 2 * k2 + 2 * k3 + k4)
+            b = self.flight_step(b)
             path.append(b)
         return torch.stack(path, -2)
 
@@ -304,6 +389,9 @@ class ThrowingTask(ModelBasedTask):
         x = torch.cat([torch.stack(qs, -2), torch.stack(qds, -2)], -1)
         x_rel = self.state_at(x, release)
         b0 = self.hand_state(x_rel[..., :4], x_rel[..., 4:])
+        if self.release_noise > 0:  # alpha (7.5 cm, 7.5 cm, 0.3 m/s, 0.3 m/s) N(0, I)
+            std = self.release_noise * torch.tensor(RELEASE_NOISE_STD, dtype=b0.dtype)
+            b0 = b0 + std * torch.randn(b0.shape, generator=generator, dtype=b0.dtype)
         return {
             "q": x[..., :4],
             "qd": x[..., 4:],
@@ -367,48 +455,80 @@ class ThrowingTask(ModelBasedTask):
         ``(B..., T)``, at most ``liftoff_cop``."""
         return self._outside_foot(self.balance_point(outcome, measure)).clamp_max(self.liftoff_cop)
 
-    def balance_violation(self, outcome: Outcome) -> torch.Tensor:
-        """f_c per step ``(B..., T)``: the squared `balance_excess` of the task's measure."""
-        return self.balance_excess(outcome) ** 2
+    def balance_violation(self, outcome: Outcome, measure: str | None = None) -> torch.Tensor:
+        """The squared `balance_excess` (m^2) per step ``(B..., T)`` of ``measure`` (default:
+        the task's ``balance``)."""
+        return self.balance_excess(outcome, measure) ** 2
+
+    def limit_distance(self, outcome: Outcome, margin: float = 0.0) -> torch.Tensor:
+        """The distance of x = (q, qd) beyond its limits shrunk by ``margin`` (rad, rad/s) per
+        step and entry ``(B..., T, 8)`` (states 1 .. T; 0 inside)."""
+        x = torch.cat([outcome["q"][..., 1:, :], outcome["qd"][..., 1:, :]], -1)
+        lo, hi = self.x_lower.to(x) + margin, self.x_upper.to(x) - margin
+        return torch.relu(lo - x) + torch.relu(x - hi)
+
+    def limit_excess(self, outcome: Outcome) -> torch.Tensor:
+        """The largest distance beyond a limit ``(B...,)``, over the states 1 .. T and the 8
+        entries of (q, qd) (rad or rad/s; 0 inside the limits)."""
+        return self.limit_distance(outcome).amax((-1, -2))
+
+    def limit_violation(self, outcome: Outcome) -> torch.Tensor:
+        """The journal's f_c per step ``(B..., T)`` (states 1 .. T): sum over the 8 entries of x
+        = (q, qd) of the squared distance beyond ``q_lower`` / ``q_upper`` / ``qd_limit`` (rad,
+        rad/s), zero inside the limits."""
+        return (self.limit_distance(outcome) ** 2).sum(-1)
+
+    def penalty_violation(self, outcome: Outcome) -> torch.Tensor:
+        """f_c per step ``(B..., T)`` of the task's ``penalty``: :meth:`limit_violation`, or the
+        squared excess (m^2) of a balance measure outside the foot."""
+        if self.penalty == "joint_limits":
+            return self.limit_violation(outcome)
+        return self.balance_violation(outcome, self.penalty)
 
     def energy(self, outcome: Outcome) -> torch.Tensor:
-        """sum_t u_t^T H u_t with H = diag(1 / torque_limit^2): ``(B...,)``."""
-        u = outcome["u"] / self.torque_limit.to(outcome["u"])
+        """sum_t u_t^T u_t (N^2 m^2): ``(B...,)``."""
+        u = outcome["u"]
         return (u * u).sum((-1, -2))
 
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
         return ball_path_error(outcome["ball"], contexts)
 
     def reward_terms(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The reward's three costs ``(B...,)``: ``error`` (m), ``balance`` (c1 sum_t f_c(x_t))
-        and ``energy`` (c2 sum_t u^T H u); the reward is minus their sum."""
+        """The reward's three costs ``(B...,)``: ``error`` (c1 min_t ||b_t - s||), ``penalty``
+        (c2 sum_t f_c(x_t)) and ``torque`` (c3 sum_t u_t^T u_t); the reward is minus their sum."""
         return {
-            "error": self.error(outcome, contexts),
-            "balance": self.fall_penalty * self.balance_violation(outcome).sum(-1),
-            "energy": self.energy_cost * self.energy(outcome),
+            "error": self.error_weight * self.error(outcome, contexts),
+            "penalty": self.penalty_weight * self.penalty_violation(outcome).sum(-1),
+            "torque": self.torque_cost * self.energy(outcome),
         }
 
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
         t = self.reward_terms(outcome, contexts)
-        return -t["error"] - t["balance"] - t["energy"]
+        return -t["error"] - t["penalty"] - t["torque"]
 
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``fell``: the task's balance measure left the foot at some step; ``cop_fell``: the
-        centre of pressure did (the strictest measure, reported whatever ``balance`` is)."""
+        """``limits``: a joint angle or speed left its limits at some step; ``fell``: the
+        ``balance`` measure (CoM by default) left the foot; ``cop_fell``: the centre of pressure
+        did (the strictest measure). All three whatever the ``penalty``."""
         dtype = outcome["q"].dtype
+        limits = (self.limit_violation(outcome) > 0).any(-1)
         fell = (self.balance_violation(outcome) > 0).any(-1)
         cop_fell = (self.cop_excess(outcome) > 0).any(-1)
-        return {"fell": fell.to(dtype), "cop_fell": cop_fell.to(dtype)}
+        return {"limits": limits.to(dtype), "fell": fell.to(dtype), "cop_fell": cop_fell.to(dtype)}
 
     def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
-        """``cop_excess``: the largest CoP distance outside the foot (m) of each throw;
-        ``balance_excess``: the same for the task's balance measure; ``error_far`` and
-        ``error_near``: the error (m) for targets at or beyond ``far_region`` in both x and y (the
-        paper's errors grow above [13, 3] m) and for the rest (nan for the other region)."""
+        """``limit_violation``: sum_t of the journal's f_c (unweighted); ``limit_excess``: the
+        largest distance beyond a limit (rad or rad/s, :meth:`limit_excess`); ``cop_excess`` and
+        ``balance_excess``: the largest distance (m) outside the foot of the CoP and of the
+        ``balance`` measure; ``error_far`` and ``error_near``: the error (m) for targets at or
+        beyond ``far_region`` in both x and y (the paper's errors grow above [13, 3] m) and for
+        the rest (nan for the other region)."""
         error = self.error(outcome, contexts)
         far = (contexts[..., 0] >= self.far_region[0]) & (contexts[..., 1] >= self.far_region[1])
         nan = torch.full_like(error, float("nan"))
         return {
+            "limit_violation": self.limit_violation(outcome).sum(-1),
+            "limit_excess": self.limit_excess(outcome),
             "cop_excess": self.cop_excess(outcome).amax(-1),
             "balance_excess": self.balance_excess(outcome).amax(-1),
             "error_far": torch.where(far.to(error.device), error, nan),
@@ -417,10 +537,18 @@ class ThrowingTask(ModelBasedTask):
 
     # -- forward models (GPREPS) -------------------------------------------------------
     def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
-        """``dynamics`` (q, qd, u)_t -> (q, qd)_{t+1}; ``release`` (q, qd)(t_r) -> b_0;
-        ``flight`` b_k -> b_{k+1}."""
+        """``dynamics`` (q, qd, u)_t -> (q, qd)_{t+1} (``robot_model: tracking``: (e, u - u_cmd,
+        q)_t -> e_{t+1}, e = (q, qd) - (q_des, qd_des) the DMP tracking error, u_cmd the torque
+        before saturation); ``release`` (q, qd)(t_r) -> b_0; ``flight`` b_k -> b_{k+1}."""
         out = outcome
         x = torch.cat([out["q"], out["qd"]], -1)  # (N, T+1, 8)
+        if name == "dynamics" and self.robot_model == "tracking":
+            q_des, qd_des, qdd_des = self.desired(omegas.to(x.dtype))
+            e = x - torch.cat([q_des, qd_des], -1)  # the tracking error (N, T+1, 8)
+            q, qd = out["q"][:, :-1], out["qd"][:, :-1]
+            cmd = self.command(q, qd, q_des[:, :-1], qd_des[:, :-1], qdd_des[:, :-1])
+            X = torch.cat([e[:, :-1], out["u"] - cmd, q], -1)  # (e, u - u_cmd, q)_t
+            return X.reshape(-1, 16), e[:, 1:].reshape(-1, 8)
         if name == "dynamics":
             X = torch.cat([x[:, :-1], out["u"]], -1)
             return X.reshape(-1, 12), x[:, 1:].reshape(-1, 8)
@@ -432,9 +560,36 @@ class ThrowingTask(ModelBasedTask):
             return ball[:, :-1][keep], ball[:, 1:][keep]
         raise KeyError(f"ThrowingTask has no forward-model node {name!r}")
 
+    def true_node(self, name: str):
+        """The simulator's answer for ``dynamics`` ((q, qd, u)_t -> (q, qd)_{t+1}: the RK4 step
+        of the chain; ``robot_model: dynamics`` only), ``release`` ((q, qd)(t_r) -> the hand's
+        state, without ``release_noise``) or ``flight`` (b_k -> b_{k+1}: one ``ball_dt`` of the
+        drag flight)."""
+        from gpreps.models.graph import KnownNode
+
+        task = self
+
+        class TrueNode(KnownNode):
+            def function(self, X: torch.Tensor) -> torch.Tensor:
+                if name == "dynamics":
+                    q, qd = task.chain.step(
+                        X[..., :4], X[..., 4:8], X[..., 8:12], task.control_dt, task.substeps
+                    )
+                    return torch.cat([q, qd], -1)
+                if name == "release":
+                    return task.hand_state(X[..., :4], X[..., 4:])
+                return task.flight_step(X)
+
+        if name not in self.model_nodes:
+            raise KeyError(f"ThrowingTask has no forward-model node {name!r}")
+        if name == "dynamics" and self.robot_model != "dynamics":
+            raise NotImplementedError("true_node('dynamics') needs robot_model: dynamics")
+        return TrueNode(name)
+
     def rollout(self, graph, contexts, omegas, L: int, generator) -> Outcome:
         """L predicted throws per (context, omega): the controller in the loop of the
-        dynamics GP, the release GP at t_r, then the flight GP. Fields ``(M, L, ...)``."""
+        dynamics GP (or, ``robot_model: tracking``, of the tracking-error GP around the DMP's
+        reference), the release GP at t_r, then the flight GP. Fields ``(M, L, ...)``."""
         M = omegas.shape[0]
         o = {"dtype": omegas.dtype, "device": omegas.device}
         des = [d.to(**o)[:, None] for d in self.desired(omegas.to(torch.float64))]
@@ -446,10 +601,18 @@ class ThrowingTask(ModelBasedTask):
         qd = torch.zeros_like(q)
         qs, qds, us = [q], [qd], []
         dyn = graph["dynamics"]
+        tracking = self.robot_model == "tracking"
+        lim = self.torque_limit.to(**o)
         for t in range(self.steps):
-            u = self.control(q, qd, q_des[..., t, :], qd_des[..., t, :], qdd_des[..., t, :])
-            x = dyn.sample(torch.cat([q, qd, u], -1), noise[t])
-            q, qd = x[..., :4], x[..., 4:]
+            cmd = self.command(q, qd, q_des[..., t, :], qd_des[..., t, :], qdd_des[..., t, :])
+            u = torch.maximum(torch.minimum(cmd, lim), -lim)
+            if tracking:  # the error around the known reference; the reference is exact
+                e = torch.cat([q - q_des[..., t, :], qd - qd_des[..., t, :]], -1)
+                e = dyn.sample(torch.cat([e, u - cmd, q], -1), noise[t])
+                q, qd = q_des[..., t + 1, :] + e[..., :4], qd_des[..., t + 1, :] + e[..., 4:]
+            else:
+                x = dyn.sample(torch.cat([q, qd, u], -1), noise[t])
+                q, qd = x[..., :4], x[..., 4:]
             qs.append(q)
             qds.append(qd)
             us.append(u)
@@ -470,7 +633,7 @@ class ThrowingTask(ModelBasedTask):
 
     def figure(self, policy, targets: Sequence[Sequence[float]] = ((6.0, 1.1), (14.5, 1.2))):
         """The policy mean's throw for two targets (the paper's Fig. 2 pair)."""
-        from gpreps.plots import throwing_motion_figure
+        from gpreps.tasks.figures import throwing_motion_figure
 
         contexts = torch.tensor(targets, dtype=torch.float64)
         outcome = self.simulate(contexts, policy.mean(contexts).to(torch.float64))

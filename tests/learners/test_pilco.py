@@ -1,5 +1,6 @@
-"""PILCO (gpreps.learners.pilco): the chained prediction against Monte Carlo through the same GP,
-the cost gradient against finite differences, the task checks, and a run through the CLI.
+"""PILCO (gpreps.learners.pilco, its source gpreps.sources.pilco): the chained prediction
+against Monte Carlo through the same GP, the cost gradient against finite differences, the task
+checks, and a run through the CLI.
 
 The moment matching itself is tested in tests/models/test_moment_matching.py.
 """
@@ -15,8 +16,9 @@ import torch
 
 from gpreps.data import Episode
 from gpreps.errors import ConfigError
-from gpreps.learners.pilco import PILCO, PilcoDynamics, PilcoModel, check_task
+from gpreps.learners.pilco import PILCO
 from gpreps.models.moment_matching import SEGP
+from gpreps.sources.pilco import PilcoDynamics, PilcoModel, check_task
 from gpreps.tasks.cannon import CannonTask
 from gpreps.tasks.pendulum import PendulumTask
 

@@ -428,4 +428,5 @@ def test_covariance_fit_is_checked_at_construction():
         ContextualREPS(covariance="textbook")
     with pytest.raises(ConfigError, match="max_entropy_loss"):
         ContextualREPS(max_entropy_loss=-0.5)
-    assert ContextualREPS().covariance == "entropy"  # the default (README)
+    # the default (why: docs/results/upper_level_learners.md)
+    assert ContextualREPS().covariance == "entropy"

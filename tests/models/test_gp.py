@@ -247,7 +247,7 @@ def test_fit_is_deterministic():
 
 def test_lbfgs_and_no_ard_and_raw_units():
     X, Y, Xt = _data(seed=4)
-    gp = SparseGP(num_inducing=8, iterations=15, optimizer="lbfgs", ard=False, standardize=False)
+    gp = SparseGP(num_inducing=8, iterations=15, optimizer="lbfgs", ard=False, standardise=False)
     gp.fit(X, Y)
     assert gp.cache.lengthscale.shape == (3, 2)
     assert torch.all(gp.cache.lengthscale[:, 0] == gp.cache.lengthscale[:, 1])
@@ -255,6 +255,21 @@ def test_lbfgs_and_no_ard_and_raw_units():
     ref_mean, ref_var = gp.gpytorch_predict(Xt)
     _close(var, ref_var, ref_var, RTOL64)
     _close(mean, ref_mean, ref_mean.abs() + ref_var.sqrt(), RTOL64)
+
+
+def test_standardize_is_the_former_spelling_of_standardise():
+    X, Y, _ = _data(seed=4)
+    assert SparseGP().standardise is True
+    old = SparseGP(num_inducing=8, iterations=5, standardize=False)
+    new = SparseGP(num_inducing=8, iterations=5, standardise=False)
+    assert old.standardise is False
+    old.fit(X, Y)
+    new.fit(X, Y)
+    for key, value in new.state_dict().items():
+        assert torch.equal(value, old.state_dict()[key]), key
+    assert SparseGP(standardise=False, standardize=False).standardise is False
+    with pytest.raises(ConfigError, match="contradict"):
+        SparseGP(standardise=True, standardize=False)
 
 
 # ---------------------------------------------------------------------------- robustness

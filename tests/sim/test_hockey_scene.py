@@ -214,3 +214,19 @@ def test_memory_does_not_grow_over_1000_episodes(task):
     growth = rss[1] - rss[0]
     print(f"RSS after 50 episodes {rss[0]:.1f} MiB, after 1000 {rss[1]:.1f} MiB: +{growth:.2f}")
     assert growth < 20.0
+
+
+def test_importing_pybullet_prints_nothing():
+    """pybullet's C code prints its build time on import to fd 2: import_pybullet keeps it out
+    of the user's output; a Python error afterwards still reaches stderr."""
+    import subprocess
+    import sys
+
+    code = (
+        "from gpreps.sim.hockey_scene import import_pybullet\n"
+        "import_pybullet()\n"
+        "import sys; print('after', file=sys.stderr)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout == "" and out.stderr == "after\n", (out.stdout, out.stderr)

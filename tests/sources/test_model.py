@@ -148,3 +148,73 @@ def test_rollout_on_cuda_matches_the_cpu():
     r_cpu, _ = cpu.expected_returns(task, contexts, omegas, torch.Generator().manual_seed(3))
     r_gpu, _ = gpu.expected_returns(task, contexts, omegas, torch.Generator().manual_seed(3))
     torch.testing.assert_close(r_gpu, r_cpu, rtol=1e-3, atol=1e-4)
+
+
+def test_held_out_reward_bias_against_the_simulator(monkeypatch):
+    """model_reward_bias: predicted minus true reward of the episodes the last fit never saw,
+    rolled out through that fit. True nodes: zero. A release node that launches 0.1 rad too
+    steep: the simulator's reward of the steeper shots minus the recorded one. The update's
+    own samples do not depend on it."""
+    task = CannonTask(angle_noise=0.0, speed_noise=0.0)
+    eps = episodes(task, n=6)
+    policy = task.initial_policy()
+
+    def draw(graph, split=4):
+        src = ModelRollouts(graph, num_samples=5, num_trajectories=3, dtype="float64")
+        src.draw(eps[:split], policy, task, torch.Generator().manual_seed(0))
+        return src.draw(eps, policy, task, torch.Generator().manual_seed(1))
+
+    true = ForwardModelGraph({"release": TrueRelease(task), "flight": TrueFlight(task)})
+    info = draw(true).info
+    recorded = sum(e.reward for e in eps[4:]) / 2
+    assert abs(info["model_reward_true"] - recorded) < 1e-12
+    assert abs(info["model_reward_bias"]) < 1e-9
+
+    class Steep(TrueRelease):
+        def function(self, X):
+            return self.task.launch_state(X + torch.tensor([0.1, 0.0], dtype=X.dtype))
+
+    steep = ForwardModelGraph({"release": Steep(task), "flight": TrueFlight(task)})
+    samples = draw(steep)
+    held = eps[4:]
+    c = torch.stack([e.context for e in held])
+    w = torch.stack([e.omega for e in held]) + torch.tensor([0.1, 0.0], dtype=torch.float64)
+    expected = float(task.reward(task.simulate(c, w), c).mean()) - recorded
+    assert abs(expected) > 0.01  # the planted bias shows
+    assert abs(samples.info["model_reward_bias"] - expected) < 1e-9
+    monkeypatch.setattr(ModelRollouts, "reward_bias", lambda self, task, episodes: {})
+    without = draw(steep)
+    torch.testing.assert_close(without.returns, samples.returns, rtol=0, atol=0)
+    assert "model_reward_bias" not in without.info
+
+
+def test_reward_decomposition_learns_each_term_and_scores_minus_their_sum():
+    """One GP per reward term on (s, omega): a task whose terms are known functions of omega
+    is predicted back (the sum of the learned terms ~ the reward); a task without terms, or
+    whose terms do not sum to its reward, is refused."""
+    from gpreps.errors import ConfigError
+    from gpreps.sources import RewardDecomposition
+    from gpreps.tasks.base import Task
+
+    task = CannonTask(angle_noise=0.0, speed_noise=0.0)  # terms: error, speed cost
+    src = RewardDecomposition(num_samples=50, gp={"num_inducing": 20, "iterations": 100})
+    src.check(task)
+    eps = episodes(task, n=30)
+    samples = src.draw(eps, task.initial_policy(), task, torch.Generator().manual_seed(0))
+    truth = task.reward(task.simulate(samples.contexts, samples.omegas), samples.contexts)
+    corr = float(torch.corrcoef(torch.stack([samples.returns, truth]))[0, 1])
+    assert corr > 0.9, corr
+    assert samples.returns.shape == (50,)
+
+    class NoTerms(CannonTask):
+        reward_terms = Task.reward_terms
+
+    with pytest.raises(ConfigError, match="reward_terms"):
+        RewardDecomposition().check(NoTerms())
+
+    class Wrong(CannonTask):
+        def reward_terms(self, outcome, contexts):
+            return {"error": self.error(outcome, contexts)}  # the speed cost left out
+
+    with pytest.raises(ConfigError, match="do not sum to minus its reward"):
+        RewardDecomposition(num_samples=5).draw(eps, task.initial_policy(), Wrong(), None)

@@ -68,10 +68,12 @@ def test_yaml_holds_every_constant_with_the_code_defaults():
     params = dict(inspect.signature(HockeyTask.__init__).parameters)
     params.pop("self")
     assert set(cfg) == set(params)
+
+    def plain(v):  # tuples (nested too) as the YAML's lists
+        return [plain(x) for x in v] if isinstance(v, tuple) else v
+
     for name, value in cfg.items():
-        default = params[name].default
-        default = list(default) if isinstance(default, tuple) else default
-        assert default == value, name
+        assert plain(params[name].default) == value, name
 
 
 def test_context_outside_the_box_is_refused_before_anything_runs(task):
@@ -406,7 +408,7 @@ def test_tracked_task_contract():
 # -- the figure of a policy (frames by PyBullet's CPU renderer) --------------------------------
 def test_figure_shows_frames_and_the_top_view_for_two_contexts(task, tmp_path):
     """2 rows (contexts) x (4 rendered frames + a top view), titles with the context and the
-    outcome; a PNG of it is written (to look at: /tmp/hockey_figure.png)."""
+    outcome; a PNG of it is written (hockey_figure.png in the test's tmp_path)."""
     import matplotlib.pyplot as plt
 
     fig = task.figure(task.initial_policy())
@@ -433,7 +435,8 @@ def test_figure_shows_frames_and_the_top_view_for_two_contexts(task, tmp_path):
 
 def test_frames_show_the_pucks_where_they_are(task):
     """The first camera (above the robot) sees the green racket and the blue shooter puck, the
-    second (above the target's start) both pucks (the colours of the rendering client)."""
+    second (farther up, over the robot and the pucks) both pucks and the orange arm, which
+    gives the scale (the colours of the rendering client)."""
     import numpy as np
 
     c = C([2.0, 1.0, 0.5])  # (1, 3)
@@ -447,6 +450,8 @@ def test_frames_show_the_pucks_where_they_are(task):
     green = (f[..., 1] > 150) & (f[..., 0] < 60) & (f[..., 2] < 100)  # the racket
     assert all(int(m.sum()) > 5 for m in (blue[0], green[0], blue[1], green[1]))
     assert all(int(m.sum()) > 5 for m in (red[2], blue[2], red[3], blue[3]))
+    orange = (f[..., 0] > 180) & (f[..., 1] > 60) & (f[..., 1] < 170) & (f[..., 2] < 60)
+    assert all(int(m.sum()) > 20 for m in (orange[2], orange[3]))  # the robot in view
 
 
 def test_figure_changes_no_outcome(task):
@@ -502,3 +507,34 @@ def test_hockey_experiments_compose(experiment, task_name, algorithms, max_episo
         assert set(run.model.nodes) == {"strike", "slide", "collision"}
     if experiment == "fig7_hockey_tracked":
         assert run.task.tracking.enabled and run.algorithm.source.graph == run.model
+
+
+def test_the_disc_context_distribution_and_the_papers_evaluation_sets():
+    """context_shape: disc draws the target uniformly within 0.5 m of [2, 1] m (a quarter of
+    the draws within half the radius) and d* uniformly over [0, 1]; eval_sets holds the AAAI
+    disc and the journal's box, fixed, inside the context box; bad settings are refused."""
+    disc = HockeyTask(context_shape="disc")
+    c = disc.sample_contexts(20000, torch.Generator().manual_seed(0))
+    r = (c[:, :2] - torch.tensor([2.0, 1.0], dtype=torch.float64)).norm(dim=-1)
+    assert float(r.max()) <= 0.5
+    assert abs(float((r < 0.25).double().mean()) - 0.25) < 0.015  # area-uniform
+    assert abs(float(c[:, 2].mean()) - 0.5) < 0.01 and float(c[:, 2].min()) >= 0.0
+    box = HockeyTask()
+    sets = box.eval_sets()
+    assert set(sets) == {"disc", "journal"}
+    for name, ctx in sets.items():
+        assert ctx.shape == (24, 3), name
+        box.check_contexts(ctx)
+    r = (sets["disc"][:, :2] - torch.tensor([2.0, 1.0], dtype=torch.float64)).norm(dim=-1)
+    assert float(r.max()) <= 0.5
+    j = sets["journal"]
+    assert float(j[:, 1].max()) <= 1.0 and float(j[:, 0].min()) >= 1.5
+    torch.testing.assert_close(HockeyTask().eval_sets()["disc"], sets["disc"])  # fixed
+    with pytest.raises(ConfigError, match="context_shape='ring'"):
+        HockeyTask(context_shape="ring")
+    with pytest.raises(ConfigError, match="disc"):
+        HockeyTask(disc_radius=0.8)  # beyond the box
+    clipped = HockeyTask(context_high=(2.5, 1.5, 0.6)).eval_sets()["journal"]
+    assert float(clipped[:, 2].max()) <= 0.6
+    with pytest.raises(ConfigError, match="journal_box"):
+        HockeyTask(journal_box=[[2.6, 0.5, 0.0], [2.8, 1.0, 1.0]])  # outside the box

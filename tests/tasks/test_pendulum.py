@@ -16,7 +16,7 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from gpreps.cli import CONF_DIR
+from gpreps.config import CONF_DIR
 from gpreps.errors import ConfigError
 from gpreps.learners.reps import ContextualREPS
 from gpreps.tasks.pendulum import PendulumTask

@@ -45,7 +45,9 @@ def test_balance_penalty_zero_when_standing_upright(task):
     out = static_outcome(task, torch.zeros(4))
     torch.testing.assert_close(task.centre_of_pressure(out), torch.zeros(task.steps).double())
     assert float(task.balance_violation(out).sum()) == 0.0
-    assert float(task.flags(out, torch.zeros(2).double())["fell"]) == 0.0
+    assert float(task.limit_violation(out).sum()) == 0.0
+    flags = task.flags(out, torch.zeros(2).double())
+    assert float(flags["fell"]) == 0.0 and float(flags["limits"]) == 0.0
 
 
 def test_balance_penalty_of_a_static_lean_beyond_the_toe(task):
@@ -82,7 +84,8 @@ def test_ball_flight_without_drag_is_the_parabola():
 
 def test_reward_by_hand(task):
     g = torch.Generator().manual_seed(3)
-    pose = torch.tensor([-0.3, 0.0, 0.0, 0.0], dtype=torch.float64)  # leans beyond the toe
+    # the ankle 0.15 rad beyond its dorsiflexion limit (-0.35), held still
+    pose = torch.tensor([-0.5, 0.0, 0.0, 0.0], dtype=torch.float64)
     out = static_outcome(task, pose)
     out["u"] = 100.0 * torch.randn(task.steps, 4, generator=g, dtype=torch.float64)
     # a ball flying along x at height 1, then dropping below the ground
@@ -94,13 +97,18 @@ def test_reward_by_hand(task):
     out["ball"] = ball
     target = torch.tensor([3.2, 2.0], dtype=torch.float64)
     distance = 1.0  # to the point (3.2, 1) of the flight at height 1
-    x_com = math.sin(0.3) * (17.5 * 0.25 + 17.5 * 0.75 + 26.5 * 1.5 + 8.5 * 2.5) / 70.0
-    fc = task.steps * (x_com - task.toe) ** 2
-    lim = torch.tensor([400.0, 400.0, 300.0, 150.0], dtype=torch.float64)
-    energy = float(((out["u"] / lim) ** 2).sum())
-    expected = -distance - task.fall_penalty * fc - task.energy_cost * energy
+    fc = task.steps * (0.5 - 0.35) ** 2  # states 1 .. T, one entry beyond its limit
+    torques = float((out["u"] ** 2).sum())  # N^2 m^2
+    # the journal's weights: c1 = 100, c2 = 1000, c3 = 1e-8
+    expected = -100.0 * distance - 1000.0 * fc - 1e-8 * torques
     assert math.isclose(float(task.error(out, target)), distance, abs_tol=1e-12)
     assert math.isclose(float(task.reward(out, target)), expected, rel_tol=1e-10)
+    # the balance variant: the CoM's squared distance beyond the toe instead
+    com_task = ThrowingTask(penalty="com", penalty_weight=10.0)
+    x_com = math.sin(0.5) * (17.5 * 0.25 + 17.5 * 0.75 + 26.5 * 1.5 + 8.5 * 2.5) / 70.0
+    fc_com = task.steps * (x_com - task.toe) ** 2
+    expected = -100.0 * distance - 10.0 * fc_com - 1e-8 * torques
+    assert math.isclose(float(com_task.reward(out, target)), expected, rel_tol=1e-10)
     # a target beyond the landing: the closest point is on the segment that crosses the ground
     # (4.5, 1) -> (5, -1); the path below the ground (2 m under the target) does not count
     far = torch.tensor([8.0, 1.0], dtype=torch.float64)
@@ -109,19 +117,44 @@ def test_reward_by_hand(task):
     assert math.isclose(float(task.error(out, far)), float((far - closest).norm()), rel_tol=1e-12)
 
 
-def test_reward_constants_fall_costs_more_than_a_5_m_miss(task):
-    # a short fall: the CoP 10 cm beyond the toe for 0.2 s, or the foot lifting for one step
-    assert task.fall_penalty * 0.1**2 * round(0.2 / task.control_dt) > 5.0
-    assert task.fall_penalty * task.liftoff_cop**2 > 5.0
+def test_limit_violation_by_hand():
+    """f_c(x) = (x - x_l)^T I_l (x - x_l) + (x - x_u)^T I_u (x - x_u), x = (q, qd): each entry
+    beyond its lower or upper limit adds its squared distance, entries inside add nothing."""
+    task = ThrowingTask(
+        q_lower=(-0.5, -0.1, -2.0, -4.0), q_upper=(0.8, 2.0, 0.5, 1.5), qd_limit=(10, 10, 8, 20)
+    )
+    T = 5
+    q = torch.zeros(T + 1, 4, dtype=torch.float64)
+    qd = torch.zeros_like(q)
+    q[1:, 1] = -0.3  # knee 0.2 rad beyond its lower limit
+    q[3, 3] = 1.9  # shoulder 0.4 beyond its upper limit, one step
+    qd[2, 2] = -9.0  # hip speed 1 rad/s beyond -8
+    qd[4, 0] = 5.0  # inside
+    out = {"q": q, "qd": qd}
+    expected = torch.full((T,), 0.2**2, dtype=torch.float64)
+    expected[2] += 0.4**2  # state 3 = step index 2 (states 1 .. T)
+    expected[1] += 1.0
+    torch.testing.assert_close(task.limit_violation(out), expected)
+    assert math.isclose(float(task.limit_excess(out)), 1.0, rel_tol=1e-12)  # the hip's speed
+    assert float(task.limit_violation({"q": q * 0, "qd": qd * 0}).sum()) == 0.0
+    with pytest.raises(ConfigError, match="q_lower"):
+        ThrowingTask(q_lower=(0.1, -0.1, -2.0, -4.0))  # upright start outside its limits
+    with pytest.raises(ConfigError, match="qd_limit"):
+        ThrowingTask(qd_limit=(10, 10, 0, 20))
+    with pytest.raises(ConfigError, match="penalty='zmp'"):
+        ThrowingTask(penalty="zmp")
+    with pytest.raises(ConfigError, match="penalty_weight"):
+        ThrowingTask(penalty_weight=float("nan"))
 
 
-def test_initial_policy_throws_about_5_m_and_falls(task, initial_throws):
+def test_initial_policy_throws_about_5_m_and_violates_the_limits(task, initial_throws):
     ctx, omegas, out = initial_throws
     x = landing_x(out["ball"][:1])
     assert 3.5 < float(x) < 6.5
-    fell = task.flags(out, ctx)["fell"]
-    assert float(fell[0]) == 1.0
-    assert float(task.reward(out, ctx)[0]) < -5.0  # early rewards are bad
+    flags = task.flags(out, ctx)
+    assert float(flags["limits"][0]) == 1.0  # the ankle passes its dorsiflexion limit
+    assert float(task.reward_terms(out, ctx)["penalty"][0]) > 0
+    assert float(task.reward(out, ctx)[0]) < -100.0 * 3.0  # early rewards are bad
 
 
 def test_node_data_shapes(task, initial_throws):
@@ -151,7 +184,7 @@ def test_gpreps_smoke_run_on_throwing(tmp_path):
 
     from hydra import compose, initialize_config_dir
 
-    from gpreps.cli import build_trainer
+    from gpreps.config import build_trainer
 
     conf = Path(__file__).resolve().parents[2] / "conf"
     small_gp = "{num_inducing: 15, approximation: fitc, iterations: 10}"
@@ -183,6 +216,7 @@ def test_gpreps_smoke_run_on_throwing(tmp_path):
         assert m["fit_s"] > 0 and m["rollout_s"] > 0 and m["kl"] > 0
     for m in trainer.metrics:
         assert math.isfinite(m["eval_error"]) and 0.0 <= m["eval_fell_rate"] <= 1.0
+        assert 0.0 <= m["eval_limits_rate"] <= 1.0 and m["eval_limit_violation"] >= 0
     after = trainer.policy.mean(trainer.task.eval_contexts())
     assert not torch.allclose(before, after)
     assert len(list((tmp_path / "run" / "episodes").glob("*.pt"))) == 6
@@ -218,17 +252,17 @@ def test_landing_is_continuous_in_the_release_time(task):
     to the 20 ms control step moved it 0 m nineteen times and ~1 m once); the release state
     is the interpolated one."""
     om = task.initial_omega().expand(9, -1).clone()
-    om[:, -1] = 0.80 + 0.001 * torch.arange(9, dtype=torch.float64)  # 0.800 .. 0.808 s
+    om[:, -1] = 0.75 + 0.001 * torch.arange(9, dtype=torch.float64)  # 0.750 .. 0.758 s
     out = task.simulate(torch.zeros(9, 2, dtype=torch.float64), om)
     x = landing_x(out["ball"])
     assert bool(torch.isfinite(x).all())
     steps = (x[1:] - x[:-1]).abs()
     assert float(steps.min()) > 0.01 and float(steps.max()) < 1.5 * float(steps.min()), steps
-    k = 3  # t_r = 0.803 s = step 40.15
+    k = 3  # t_r = 0.753 s = step 37.65
     xs = torch.cat([out["q"][k], out["qd"][k]], -1)
-    x_rel = 0.85 * xs[40] + 0.15 * xs[41]
+    x_rel = 0.35 * xs[37] + 0.65 * xs[38]
     torch.testing.assert_close(out["ball"][k, 0], task.hand_state(x_rel[:4], x_rel[4:]))
-    torch.testing.assert_close(out["release"][k], torch.tensor(40.15).double())
+    torch.testing.assert_close(out["release"][k], torch.tensor(37.65).double())
 
 
 def test_balance_measures_of_a_static_lean(task):
@@ -259,14 +293,16 @@ def test_capture_point_of_a_moving_com(task):
 
 
 def test_the_fall_flags_and_metrics_of_the_initial_throw(task, initial_throws):
-    """The arm swing alone unloads the foot (CoP outside), the forward lean moves the CoM out:
-    both flags are set, and the metrics report both excesses."""
+    """The arm swing alone unloads the foot (CoP outside); a forward lean of 0.4 rad moves the
+    CoM out too: both flags are set, and the metrics report both excesses."""
     ctx, omegas, out = initial_throws
-    flags = task.flags(out, ctx)
+    assert float(task.flags(out, ctx)["cop_fell"][0]) == 1.0
+    assert float(task.metrics(out, ctx)["cop_excess"][0]) > 0.5
+    lean = ThrowingTask(demo_swing_amplitude=(0.0, 0.0, 0.4, 1.0))
+    o = lean.simulate(ctx[:1], lean.initial_omega()[None])
+    flags = lean.flags(o, ctx[:1])
     assert float(flags["fell"][0]) == 1.0 and float(flags["cop_fell"][0]) == 1.0
-    met = task.metrics(out, ctx)
-    assert float(met["balance_excess"][0]) > 0.05  # CoM ~0.30 m, toe 0.2 m
-    assert float(met["cop_excess"][0]) > 0.5
+    assert float(lean.metrics(o, ctx[:1])["balance_excess"][0]) > 0.1  # CoM ~0.41 m, toe 0.2
     arm_only = ThrowingTask(demo_swing_amplitude=(0.0, 0.0, 0.0, 1.0))
     c = ctx[:1]
     o = arm_only.simulate(c, arm_only.initial_omega()[None])
@@ -296,7 +332,7 @@ def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
     from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
-    from gpreps.cli import build_trainer
+    from gpreps.config import build_trainer
 
     root = Path(__file__).resolve().parents[2]
     small_gp = "{num_inducing: 8, approximation: fitc, iterations: 5}"
@@ -348,3 +384,54 @@ def test_region_errors_split_the_grid_at_the_far_region(task):
     torch.testing.assert_close(mean, error.sum() / len(ctx))
     with pytest.raises(ConfigError, match="far_region"):
         ThrowingTask(far_region=(13.0,))
+
+
+def test_yaml_holds_every_constant_with_the_code_defaults():
+    import inspect
+    from pathlib import Path
+
+    yaml = pytest.importorskip("yaml")
+    path = Path(__file__).resolve().parents[2] / "conf" / "task" / "throwing.yaml"
+    cfg = yaml.safe_load(path.read_text())
+    assert cfg.pop("_target_") == "gpreps.tasks.throwing.ThrowingTask"
+    params = dict(inspect.signature(ThrowingTask.__init__).parameters)
+    params.pop("self")
+    assert set(cfg) == set(params)
+    for name, value in cfg.items():
+        default = params[name].default
+        default = list(default) if isinstance(default, tuple) else default
+        assert default == value, name
+
+
+def test_release_noise_has_the_journals_std_and_comes_from_the_generator():
+    """release_noise = alpha: the ball's state at release gets N(0, alpha^2 (7.5 cm, 7.5 cm,
+    0.3 m/s, 0.3 m/s)^2) noise from the simulation's generator; the task is then no longer
+    batch-executed (its episodes are not noise-free)."""
+    clean, noisy = ThrowingTask(), ThrowingTask(release_noise=0.5)
+    assert clean.batch_execution and not noisy.batch_execution
+    n = 400
+    ctx = torch.zeros(n, 2, dtype=torch.float64) + torch.tensor([10.0, 2.0], dtype=torch.float64)
+    om = clean.initial_omega().expand(n, -1)
+    b_clean = clean.simulate(ctx[:1], om[:1])["ball"][0, 0]
+    b = noisy.simulate(ctx, om, torch.Generator().manual_seed(0))["ball"][:, 0]
+    z = (b - b_clean) / (0.5 * torch.tensor([0.075, 0.075, 0.3, 0.3], dtype=torch.float64))
+    assert float(z.mean(0).abs().max()) < 4 / n**0.5
+    assert float((z.std(0) - 1).abs().max()) < 0.15
+    again = noisy.simulate(ctx, om, torch.Generator().manual_seed(0))["ball"][:, 0]
+    torch.testing.assert_close(again, b, rtol=0, atol=0)
+    with pytest.raises(ConfigError, match="release_noise"):
+        ThrowingTask(release_noise=-1.0)
+
+
+def test_true_nodes_reproduce_the_simulator_through_the_rollout(task, initial_throws):
+    """The simulator's own nodes in the graph: the rollout gives the simulated throw back."""
+    from gpreps.models.graph import ForwardModelGraph
+
+    ctx, omegas, out = initial_throws
+    graph = ForwardModelGraph({n: task.true_node(n) for n in task.model_nodes})
+    pred = task.rollout(graph, ctx, omegas, 2, torch.Generator().manual_seed(0))
+    for k in ("q", "qd", "u", "ball"):
+        torch.testing.assert_close(pred[k][:, 0], out[k], rtol=1e-9, atol=1e-9)
+        torch.testing.assert_close(pred[k][:, 1], out[k], rtol=1e-9, atol=1e-9)
+    with pytest.raises(NotImplementedError, match="robot_model"):
+        ThrowingTask(robot_model="tracking").true_node("dynamics")

@@ -1,7 +1,8 @@
-# Behaviour baseline for issue 11: the same seeds must give the same metrics.csv after the refactor.
-# usage: baseline.sh REPO OUTDIR
+# Behaviour baseline of the structure refactor: the same seeds must give the same metrics.csv after it.
+# usage: same_seeds.sh REPO OUTDIR   (GPREPS_TRAIN: the gpreps-train to run, default the one on PATH;
+#        PYTHONPATH=REPO makes it run REPO's code)
 cd $1; export PYTHONPATH=$1
-T=/work/main/.venv/bin/gpreps-train
+T=${GPREPS_TRAIN:-gpreps-train}
 C="trainer.num_threads=1 trainer.progress=false logger=none seed=3"
 for a in gpreps gp_direct reps reps_extra_context crkr ccmaes gpreps_ccmaes; do
   n=30; case $a in reps|reps_extra_context|crkr|ccmaes) n=300;; esac

@@ -69,7 +69,7 @@ ones, ``tests/models/test_warm_start.py``), and runs ``warm_iterations`` Adam st
 depends on every hyper-parameter and pseudo input, so it is rebuilt after each fit (one
 ``O(N m^2)`` pass, about the cost of one optimiser iteration); nothing else carries over.
 
-Units: with ``standardize=True`` inputs and outputs are shifted and scaled to zero mean and unit
+Units: with ``standardise=True`` inputs and outputs are shifted and scaled to zero mean and unit
 variance per dimension (a constant dimension gets scale 1); the cache stores the shifts and
 scales so :func:`cached_predict` takes and returns raw units. Fitting and the cache
 factorisation are float64; the cache can be converted for rollouts (``cache.to(float32)``).

@@ -47,7 +47,7 @@ from gpreps.runtime import torch_threads
 
 __all__ = ["GPFactory", "JitterWarning", "NonFiniteDataError", "SparseGP", "gp_factory"]
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 _APPROXIMATIONS = ("fitc", "vfe")
 _OPTIMIZERS = ("adam", "lbfgs")
@@ -125,7 +125,11 @@ class SparseGP:
         shared_kernel: one kernel, one set of pseudo inputs and one (standardised) noise
             variance for all outputs; each output keeps its own mean constant, ``alpha`` and
             standardisation (see :mod:`gpreps.models.gp`).
-        standardize: standardise inputs and outputs per dimension before fitting.
+        standardise: standardise inputs and outputs per dimension before fitting (None, the
+            default: True).
+        standardize: the same option in its former (US) spelling, accepted for configs and
+            code written with it (None: not given; given with a different ``standardise``: a
+            ConfigError).
         iterations: optimiser iterations (Adam steps, or L-BFGS iterations).
         lr: Adam step size (L-BFGS uses step 1 with a strong-Wolfe line search).
         jitter: relative jitter on ``K_uu`` (> 0), escalated x10 on Cholesky failure.
@@ -136,8 +140,8 @@ class SparseGP:
         num_threads: torch intra-op threads during :meth:`fit` (restored afterwards); ``None``
             leaves torch's setting. Default 1: a fit is a few hundred small ops per
             iteration, and with several threads on a busy machine every parallel op waits for
-            a free core (on the shared 2-core development VM, 2 threads made fits 6-50x
-            slower, with the former GPyTorch objective as with this one).
+            a free core, so more threads can make a fit much slower (measured:
+            docs/design/hockey.md, "Measurements moved from the code").
         tol: stop the optimisation early once the loss fell by less than ``tol`` (relative)
             over the last 10 iterations (Adam; L-BFGS: its ``tolerance_change``); 0 (the
             default): always run every iteration.
@@ -162,7 +166,8 @@ class SparseGP:
         approximation: str = "fitc",
         ard: bool = True,
         shared_kernel: bool = False,
-        standardize: bool = True,
+        standardise: bool | None = None,
+        standardize: bool | None = None,
         iterations: int = 200,
         lr: float = 0.05,
         jitter: float = 1e-6,
@@ -178,6 +183,15 @@ class SparseGP:
         if not isinstance(name, str) or not name:
             raise ConfigError(f"name={name!r} must be a non-empty string")
         self.name = name
+        if standardize is not None:  # the former spelling of the argument
+            if standardise is not None and standardise != standardize:
+                raise ConfigError(
+                    f"{name}: standardise={standardise!r} and standardize={standardize!r} "
+                    "contradict each other (standardize is its former spelling: give one)"
+                )
+            standardise = standardize
+        if standardise is None:
+            standardise = True
         if isinstance(num_inducing, bool) or not isinstance(num_inducing, int) or num_inducing < 1:
             raise ConfigError(f"{name}: num_inducing={num_inducing!r} must be an int >= 1")
         if approximation not in _APPROXIMATIONS:
@@ -196,7 +210,7 @@ class SparseGP:
         for key, value in (
             ("ard", ard),
             ("shared_kernel", shared_kernel),
-            ("standardize", standardize),
+            ("standardise", standardise),
         ):
             if not isinstance(value, bool):
                 raise ConfigError(f"{name}: {key}={value!r} must be a bool")
@@ -222,7 +236,7 @@ class SparseGP:
         self.approximation = approximation
         self.ard = ard
         self.shared_kernel = shared_kernel
-        self.standardize = standardize
+        self.standardise = standardise
         self.iterations = iterations
         self.lr = float(lr)
         self.jitter = float(jitter)
@@ -357,8 +371,8 @@ class SparseGP:
         """:meth:`fit` on validated float64 data."""
         N, d = X64.shape
         D = Y64.shape[1]
-        x_shift, x_scale = _standardisation(X64, self.standardize)
-        y_shift, y_scale = _standardisation(Y64, self.standardize)
+        x_shift, x_scale = _standardisation(X64, self.standardise)
+        y_shift, y_scale = _standardisation(Y64, self.standardise)
         Xs = (X64 - x_shift) / x_scale
         Ys = (Y64 - y_shift) / y_scale
         Z0 = _init_inducing(Xs, self.num_inducing, self.seed)
@@ -367,11 +381,11 @@ class SparseGP:
             std = (x_shift, x_scale, y_shift, y_scale)
             start = self._warm_start(init, Z0.shape[0], d, D, std)
             if start is None:
-                logger.debug(
+                log.debug(
                     "%s: the warm start does not fit this data; fitting from scratch", self.name
                 )
         if Z0.shape[0] < self.num_inducing:
-            logger.debug(
+            log.debug(
                 "%s: %d unique training inputs, using m=%d pseudo inputs instead of %d",
                 self.name,
                 Z0.shape[0],
@@ -415,7 +429,7 @@ class SparseGP:
         self.warm_started = start is not None
         self._casts = {}
         self._model_casts = {}
-        logger.debug(
+        log.debug(
             "%s: fitted (%s), loss %.4g, jitter %.1e", self.name, self.approximation, loss, jitter
         )
         return self

@@ -1,8 +1,19 @@
-"""Figures of learned motions (TensorBoard and PNG), kept apart from the numerical code."""
+"""The tasks' figures of a policy's behaviour (TensorBoard and ``final.png``), apart from their
+numerical code: each task's ``figure`` imports its function from here when it draws one, so
+that matplotlib is imported only then. The hockey task draws its own (:meth:`HockeyTask.figure
+<gpreps.tasks.hockey.HockeyTask.figure>`, PyBullet frames).
+
+No backend is chosen here: the entry points choose one (``gpreps-train``: Agg unless
+``MPLBACKEND`` says otherwise), and a script or notebook keeps its own.
+"""
 
 from __future__ import annotations
 
 import torch
+
+from gpreps.tasks.base import before_landing
+
+__all__ = ["cannon_figure", "pendulum_figure", "throwing_motion_figure"]
 
 
 def throwing_motion_figure(task, outcome: dict, contexts: torch.Tensor, every: int = 10):
@@ -13,12 +24,7 @@ def throwing_motion_figure(task, outcome: dict, contexts: torch.Tensor, every: i
         outcome: its simulated outcome for ``contexts (K, C)`` (fields ``(K, ...)``).
         every: draw every this many control steps.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from gpreps.tasks.base import before_landing
 
     K = contexts.shape[0]
     fig, axes = plt.subplots(1, K, figsize=(6 * K, 3.6), squeeze=False)
@@ -60,9 +66,6 @@ def throwing_motion_figure(task, outcome: dict, contexts: torch.Tensor, every: i
 def pendulum_figure(task, outcome: dict):
     """The pendulum's link angles from the vertical and its joint torques over time, one line
     per start state (a PendulumTask's ``simulate`` outcome, fields ``(K, ...)``)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     t = torch.arange(task.steps + 1, dtype=torch.float64) * task.control_dt
@@ -87,12 +90,7 @@ def cannon_figure(task, ball: torch.Tensor, contexts: torch.Tensor):
     """The cannon's ball paths until they land, one per target, each target marked (a cross
     in its path's colour) with its error (m) in the legend: ``ball (K, T+1, 4)`` for
     ``contexts (K, 2)`` (distance, height) of a CannonTask."""
-    import matplotlib
-
-    matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from gpreps.tasks.base import before_landing
 
     errors = task.error({"ball": ball}, contexts)
     fig, ax = plt.subplots(figsize=(7, 3.6))
