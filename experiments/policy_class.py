@@ -14,6 +14,11 @@ what the class can do from above. ``--refine G`` then runs G generations of CMA-
 policy's coefficients themselves (started at the least-squares fit or at ``--start-policy``'s
 mean, step ``--sigma`` in the task's initial exploration units), maximising the mean reward
 over the contexts on the true simulator: a closer estimate of the best linear policy.
+``--descend N`` instead runs N steps of Adam on the policy mean's coefficients through the
+(differentiable, torch) simulator, on fresh uniform contexts of the box each step, linear or
+(``--quadratic``) quadratic in the context, and reports the result on the oracle's contexts
+(for throwing: the evaluation grid, which the descent never sees): the best policy of each
+class that gradients find.
 """
 
 from __future__ import annotations
@@ -83,6 +88,43 @@ def refine(
     return best
 
 
+def descend(
+    task, start: torch.Tensor, steps: int, quadratic: bool, seed: int, lr: float, batch: int
+) -> torch.Tensor:
+    """Adam on the policy mean's coefficients ``(F, W)`` (started at ``start``'s linear part,
+    zero on the quadratic terms), maximising the mean reward on ``batch`` fresh contexts per
+    step, differentiated through the simulator. Coefficients are in units of the initial
+    exploration std (per omega entry) over the context's spread (per feature)."""
+    g = torch.Generator().manual_seed(seed)
+    scale = task.initial_policy().Sigma.diagonal().sqrt().to(torch.float64)
+    lo, hi = task.context_low.to(torch.float64), task.context_high.to(torch.float64)
+    mid, half = (lo + hi) / 2, (hi - lo) / 2
+
+    def unit(S):  # contexts scaled to [-1, 1]: the features stay O(1)
+        return features((S - mid) / half, quadratic)
+
+    # the start policy a + A s in the scaled context u = (s - mid) / half
+    a0 = start[0] + mid @ start[1:]
+    coef0 = torch.zeros(unit(mid[None]).shape[1], start.shape[1], dtype=torch.float64)
+    coef0[0], coef0[1 : 1 + len(mid)] = a0, half[:, None] * start[1:]
+    z = torch.zeros_like(coef0, requires_grad=True)
+    opt = torch.optim.Adam([z], lr=lr)
+    t0 = time.perf_counter()
+    for k in range(steps):
+        S = lo + (hi - lo) * torch.rand(batch, len(lo), generator=g, dtype=torch.float64)
+        coef = coef0 + z * scale
+        r = task.reward(task.simulate(S, unit(S) @ coef), S)
+        opt.zero_grad()
+        (-r.mean()).backward()
+        opt.step()
+        if (k + 1) % 25 == 0 or k == 0:
+            err = task.error(task.simulate(S, unit(S) @ coef.detach()), S).mean()
+            print(f"descent step {k + 1}: mean reward {float(r.mean()):.3f}, batch error "
+                  f"{float(err):.3f} m, {time.perf_counter() - t0:.0f} s", flush=True)
+    coef = (coef0 + z * scale).detach()
+    return lambda S: unit(S) @ coef
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="throwing", help="a task YAML of conf/task")
@@ -90,6 +132,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--refine", type=int, default=0, help="CMA-ES generations on the linear fit")
     ap.add_argument("--start-policy", default="", help="--refine from this policy.pt's mean")
     ap.add_argument("--sigma", type=float, default=0.1, help="--refine's initial step")
+    ap.add_argument("--descend", type=int, default=0, help="Adam steps through the simulator")
+    ap.add_argument("--quadratic", action="store_true", help="--descend a quadratic policy")
+    ap.add_argument("--lr", type=float, default=0.05, help="--descend's step (exploration stds)")
+    ap.add_argument("--batch", type=int, default=32, help="--descend's contexts per step")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -109,14 +155,21 @@ def main(argv: list[str] | None = None) -> None:
         X = features(S, quadratic)
         fits[name] = torch.linalg.lstsq(X, W).solution
         report(task, f"least-squares {name} policy mean", X @ fits[name], S)
-    if a.refine:
-        start = fits["linear [1, s]"]
-        if a.start_policy:
-            from gpreps.trainer import load_policy
+    start = fits["linear [1, s]"]
+    if a.start_policy:
+        from gpreps.trainer import load_policy
 
-            pol = load_policy(a.start_policy)
-            start = torch.cat([pol.a[None], pol.A.T]).to(torch.float64)  # (1 + C, W)
-            report(task, f"start policy {a.start_policy}", features(S, False) @ start, S)
+        pol = load_policy(a.start_policy)
+        start = torch.cat([pol.a[None], pol.A.T]).to(torch.float64)  # (1 + C, W)
+        report(task, f"start policy {a.start_policy}", features(S, False) @ start, S)
+    if a.descend:
+        if not a.start_policy:  # the initial policy: the demonstration for every context
+            init = task.initial_policy()
+            start = torch.cat([init.a[None], init.A.T]).to(torch.float64)
+        mean = descend(task, start, a.descend, a.quadratic, a.seed, a.lr, a.batch)
+        kind = "quadratic" if a.quadratic else "linear"
+        report(task, f"{kind} policy mean after {a.descend} descent steps", mean(S), S)
+    if a.refine:
         coef = refine(task, S, start, a.refine, a.seed, a.sigma)
         X = features(S, quadratic=False)
         report(task, f"linear policy mean after {a.refine} CMA-ES generations", X @ coef, S)
