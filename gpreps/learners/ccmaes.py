@@ -205,8 +205,9 @@ class ContextualCMAES:
 
         # 2.-3. mean regression and the averaged mean shift
         m_old = policy.mean(s).to(dt)
-        a, A = weighted_linear_fit(s, om, w, self.ridge)
-        m_new = a + s @ A.T
+        phi = policy.phi(s).to(dt)
+        a, A = weighted_linear_fit(phi, om, w, self.ridge)
+        m_new = a + phi @ A.T
         y = (om - m_old) / sigma  # (N, W)
         y_w = (m_new - m_old).mean(0) / sigma
 

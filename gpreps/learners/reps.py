@@ -61,7 +61,12 @@ from scipy.special import logsumexp
 from torch import Tensor
 
 from gpreps.errors import ConfigError, ShapeError, check_finite, check_samples, check_shape
-from gpreps.policies.upper import LinearGaussianPolicy, check_covariance_fit
+from gpreps.policies.upper import (
+    POLICY_FEATURES,
+    ContextFeatures,
+    LinearGaussianPolicy,
+    check_covariance_fit,
+)
 
 __all__ = ["ContextFeatures", "ContextualREPS", "DualResult", "solve_dual"]
 
@@ -309,43 +314,6 @@ def solve_dual(returns: Tensor, features: Tensor, epsilon: float) -> DualResult:
     return result(w, eta, theta, True, f"{note}; KL={kl:.6g}, epsilon={eps:.6g}")
 
 
-# ---------------------------------------------------------------------------- features
-class ContextFeatures:
-    """Context features phi(s) of the REPS feature constraint (eq. 4), without a constant.
-
-    Kinds: ``"linear"`` phi = s (F = C); ``"quadratic"`` phi = [s, s_i s_j for i <= j]
-    (F = C + C (C + 1) / 2); ``"none"`` (F = 0, no context constraint).
-    Call on contexts (B..., C) -> (B..., F).
-    """
-
-    KINDS = ("linear", "quadratic", "none")
-
-    def __init__(self, kind: str = "linear") -> None:
-        if kind not in self.KINDS:
-            raise ConfigError(f"features={kind!r} is unknown; allowed kinds: {list(self.KINDS)}")
-        self.kind = kind
-
-    def num_features(self, context_dim: int) -> int:
-        """F for contexts of dimension C."""
-        C = int(context_dim)
-        return {"linear": C, "quadratic": C + C * (C + 1) // 2, "none": 0}[self.kind]
-
-    def __call__(self, contexts: Tensor) -> Tensor:
-        """contexts: (B..., C) -> features (B..., F)."""
-        if contexts.ndim < 1:
-            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (B..., C)")
-        if self.kind == "none":
-            return contexts.new_zeros((*contexts.shape[:-1], 0))
-        if self.kind == "linear":
-            return contexts.clone()
-        C = contexts.shape[-1]
-        i, j = torch.triu_indices(C, C, device=contexts.device)
-        return torch.cat([contexts, contexts[..., i] * contexts[..., j]], dim=-1)
-
-    def __repr__(self) -> str:
-        return f"ContextFeatures({self.kind!r})"
-
-
 # ---------------------------------------------------------------------------- update
 class ContextualREPS:
     """One contextual REPS policy update: solve the dual, then weighted ML (eqs. 5, 6).
@@ -362,6 +330,8 @@ class ContextualREPS:
             ``"entropy"`` (ML with a bounded entropy loss per update); see
             `gpreps.policies.upper`.
         max_entropy_loss: entropy loss bound per update in nats (``covariance="entropy"``).
+        policy_features: the features of the policy's mean a + A phi(s), ``"linear"`` (the
+            paper's) or ``"quadratic"``; `init_policy` extends a linear initial policy.
     """
 
     def __init__(
@@ -372,8 +342,14 @@ class ContextualREPS:
         ridge: float = 1e-8,
         covariance: str = "entropy",
         max_entropy_loss: float = 1.0,
+        policy_features: str = "linear",
     ) -> None:
         self.epsilon = _check_epsilon(epsilon)
+        if policy_features not in POLICY_FEATURES:
+            raise ConfigError(
+                f"policy_features={policy_features!r} is unknown; allowed: {list(POLICY_FEATURES)}"
+            )
+        self.policy_features = policy_features
         self.features = (
             features if isinstance(features, ContextFeatures) else ContextFeatures(features)
         )
@@ -391,8 +367,8 @@ class ContextualREPS:
         self.max_entropy_loss = float(max_entropy_loss)
 
     def init_policy(self, initial: LinearGaussianPolicy) -> LinearGaussianPolicy:
-        """The policy to start from: a copy of ``initial``."""
-        return initial.copy()
+        """The policy to start from: ``initial`` with ``policy_features`` (the same mean)."""
+        return initial.with_features(self.policy_features)
 
     def update(
         self,

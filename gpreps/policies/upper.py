@@ -1,6 +1,10 @@
 """Linear-Gaussian upper-level policy pi(omega | s) (paper eq. 6).
 
-    pi(omega | s) = N(omega | a + A s, Sigma)
+    pi(omega | s) = N(omega | a + A phi(s), Sigma)
+
+phi(s) = s (``features="linear"``, the paper's) or the quadratic features [s, s_i s_j]
+(``"quadratic"``, `ContextFeatures`): the mean stays linear in its coefficients, so the weighted
+ML fit below is the same least squares on phi(s) in place of s.
 
 Symbols (see docs/shapes.md):
 
@@ -9,7 +13,7 @@ Symbols (see docs/shapes.md):
 | `s`     | (C,)     | context                                               |
 | `omega` | (W,)     | lower-level policy parameters                         |
 | `a`     | (W,)     | offset of the mean                                    |
-| `A`     | (W, C)   | linear context gain of the mean                       |
+| `A`     | (W, F)   | context gain of the mean, F features phi(s) (F = C linear) |
 | `Sigma` | (W, W)   | exploration covariance (symmetric positive definite)  |
 | `w_i`   | (N,)     | sample weights of a weighted ML fit (REPS, paper eq. 5) |
 
@@ -67,6 +71,8 @@ from gpreps.errors import (
 
 __all__ = [
     "COVARIANCE_FITS",
+    "POLICY_FEATURES",
+    "ContextFeatures",
     "LinearGaussianPolicy",
     "entropy_bounded",
     "floor_eigenvalues",
@@ -77,6 +83,57 @@ _REL_EIG_FLOOR = 1e-12
 
 COVARIANCE_FITS = ("ml", "old_mean", "entropy")
 """The covariance fits of `LinearGaussianPolicy.fit` (module docstring)."""
+
+
+class ContextFeatures:
+    """Context features phi(s), without a constant: of the REPS feature constraint (eq. 4) and of
+    the policy mean a + A phi(s).
+
+    Kinds: ``"linear"`` phi = s (F = C); ``"quadratic"`` phi = [s, s_i s_j for i <= j]
+    (F = C + C (C + 1) / 2); ``"none"`` (F = 0, no context constraint).
+    Call on contexts (B..., C) -> (B..., F).
+    """
+
+    KINDS = ("linear", "quadratic", "none")
+
+    def __init__(self, kind: str = "linear") -> None:
+        if kind not in self.KINDS:
+            raise ConfigError(f"features={kind!r} is unknown; allowed kinds: {list(self.KINDS)}")
+        self.kind = kind
+
+    def num_features(self, context_dim: int) -> int:
+        """F for contexts of dimension C."""
+        C = int(context_dim)
+        return {"linear": C, "quadratic": C + C * (C + 1) // 2, "none": 0}[self.kind]
+
+    def __call__(self, contexts: Tensor) -> Tensor:
+        """contexts: (B..., C) -> features (B..., F)."""
+        if contexts.ndim < 1:
+            raise ShapeError(f"contexts has shape {tuple(contexts.shape)}, expected (B..., C)")
+        if self.kind == "none":
+            return contexts.new_zeros((*contexts.shape[:-1], 0))
+        if self.kind == "linear":
+            return contexts.clone()
+        C = contexts.shape[-1]
+        i, j = torch.triu_indices(C, C, device=contexts.device)
+        return torch.cat([contexts, contexts[..., i] * contexts[..., j]], dim=-1)
+
+    def __repr__(self) -> str:
+        return f"ContextFeatures({self.kind!r})"
+
+
+POLICY_FEATURES = ("linear", "quadratic")
+"""The kinds of phi(s) a policy mean may use (`ContextFeatures`)."""
+
+
+def _context_dim(features: str, F: int) -> int:
+    """C from the number of features F: F = C (linear) or C + C (C + 1) / 2 (quadratic)."""
+    if features == "linear":
+        return F
+    C = next((c for c in range(F + 1) if c + c * (c + 1) // 2 >= F), F)
+    if C + C * (C + 1) // 2 != F:
+        raise ShapeError(f"A has {F} columns: no context dimension has {F} quadratic features")
+    return C
 
 
 def check_covariance_fit(covariance: str) -> str:
@@ -150,18 +207,37 @@ def entropy_bounded(Sigma_old: Tensor, Sigma_new: Tensor, max_loss: float) -> Te
 
 
 class LinearGaussianPolicy:
-    """pi(omega | s) = N(a + A s, Sigma) (paper eq. 6).
+    """pi(omega | s) = N(a + A phi(s), Sigma) (paper eq. 6; phi(s) = s by default).
 
     Args:
         a: (W,) mean offset.
-        A: (W, C) context gain.
+        A: (W, F) context gain on the features phi(s) (F = C for ``features="linear"``).
         Sigma: (W, W) symmetric positive definite covariance (symmetrised on entry).
         min_variance: absolute eigenvalue floor used by `fit` (see module docstring).
+        features: the `ContextFeatures` kind of the mean, ``"linear"`` or ``"quadratic"``.
+        context_dim: C; needed only where F does not give it (``"quadratic"`` does: F = C +
+            C (C + 1) / 2).
     """
 
-    def __init__(self, a: Tensor, A: Tensor, Sigma: Tensor, min_variance: float = 1e-8) -> None:
+    def __init__(
+        self,
+        a: Tensor,
+        A: Tensor,
+        Sigma: Tensor,
+        min_variance: float = 1e-8,
+        features: str = "linear",
+        context_dim: int | None = None,
+    ) -> None:
         check_positive("min_variance", min_variance, allow_zero=True)
+        if features not in POLICY_FEATURES:
+            raise ConfigError(
+                f"policy features={features!r} is unknown; allowed: {list(POLICY_FEATURES)}"
+            )
         self.min_variance = float(min_variance)
+        self.features = ContextFeatures(features)
+        if A.ndim == 2 and context_dim is None:
+            context_dim = _context_dim(features, A.shape[1])
+        self._context_dim = None if context_dim is None else int(context_dim)
         self._set(a, A, Sigma)
 
     # ------------------------------------------------------------------ construction
@@ -169,8 +245,12 @@ class LinearGaussianPolicy:
         if a.ndim != 1:
             raise ShapeError(f"a has shape {tuple(a.shape)}, expected (W,)")
         W = a.shape[0]
-        if A.ndim != 2 or A.shape[0] != W:
-            raise ShapeError(f"A has shape {tuple(A.shape)}, expected ({W}, C)")
+        F = None if self._context_dim is None else self.features.num_features(self._context_dim)
+        if A.ndim != 2 or A.shape[0] != W or (F is not None and A.shape[1] != F):
+            raise ShapeError(
+                f"A has shape {tuple(A.shape)}, expected ({W}, {'F' if F is None else F}) "
+                f"({self.features.kind} features)"
+            )
         check_shape("Sigma", Sigma, (W, W))
         dtype = torch.promote_types(torch.promote_types(a.dtype, A.dtype), Sigma.dtype)
         if not dtype.is_floating_point:
@@ -214,7 +294,24 @@ class LinearGaussianPolicy:
     @property
     def context_dim(self) -> int:
         """C."""
-        return self.A.shape[1]
+        return self._context_dim
+
+    def with_features(self, features: str) -> LinearGaussianPolicy:
+        """The same distribution with the mean over other features: a linear policy as a
+        quadratic one has zero gains on the quadratic terms. Only the way up (linear to
+        quadratic) keeps the mean; anything else raises ConfigError."""
+        if features == self.features.kind:
+            return self.copy()
+        if (self.features.kind, features) != ("linear", "quadratic"):
+            raise ConfigError(
+                f"policy features {self.features.kind!r} -> {features!r}: only linear -> "
+                "quadratic keeps the policy's mean"
+            )
+        C = self.context_dim
+        A = torch.cat([self.A, self.A.new_zeros(self.omega_dim, C * (C + 1) // 2)], 1)
+        return LinearGaussianPolicy(
+            self.a, A, self.Sigma, self.min_variance, features=features, context_dim=C
+        )
 
     @property
     def omega_dim(self) -> int:
@@ -233,11 +330,14 @@ class LinearGaussianPolicy:
             )
         return contexts.to(dtype=self.a.dtype, device=self.a.device)
 
+    def phi(self, contexts: Tensor) -> Tensor:
+        """The mean's features phi(s).  contexts: (B..., C) -> (B..., F)."""
+        return self.features(self._contexts(contexts))
+
     # ------------------------------------------------------------------ distribution
     def mean(self, contexts: Tensor) -> Tensor:
-        """Mean a + A s.  contexts: (B..., C) -> (B..., W)."""
-        s = self._contexts(contexts)
-        return self.a + s @ self.A.transpose(0, 1)
+        """Mean a + A phi(s).  contexts: (B..., C) -> (B..., W)."""
+        return self.a + self.phi(contexts) @ self.A.transpose(0, 1)
 
     def sample(self, contexts: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """Draw omega ~ pi(. | s).  contexts: (B..., C) -> (B..., W).
@@ -306,7 +406,8 @@ class LinearGaussianPolicy:
             raise ConfigError("weights must be non-negative with a positive sum")
         w = w / w.sum()
 
-        a, A = weighted_linear_fit(s, om, w, ridge)
+        phi = self.features(s)
+        a, A = weighted_linear_fit(phi, om, w, ridge)
         if covariance == "old_mean":
             d = om - self.mean(s)
             Sigma = (d * w[:, None]).transpose(0, 1) @ d
@@ -314,7 +415,7 @@ class LinearGaussianPolicy:
             # no spread to estimate and the floor below takes over
             Sigma = Sigma / max(1.0 - float((w**2).sum()), 1.0 / max(N, 1))
         else:
-            resid = om - a - s @ A.transpose(0, 1)
+            resid = om - a - phi @ A.transpose(0, 1)
             Sigma = (resid * w[:, None]).transpose(0, 1) @ resid
         Sigma = 0.5 * (Sigma + Sigma.transpose(0, 1))
         if covariance == "entropy":
@@ -332,12 +433,15 @@ class LinearGaussianPolicy:
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Tensor]:
-        """Plain tensors: a (W,), A (W, C), Sigma (W, W), min_variance ()."""
+        """Plain tensors: a (W,), A (W, F), Sigma (W, W), min_variance (), context_dim () and
+        features () (the index of its kind in `POLICY_FEATURES`)."""
         return {
             "a": self.a.clone(),
             "A": self.A.clone(),
             "Sigma": self.Sigma.clone(),
             "min_variance": torch.tensor(self.min_variance, dtype=torch.float64),
+            "context_dim": torch.tensor(self.context_dim, dtype=torch.int64),
+            "features": torch.tensor(POLICY_FEATURES.index(self.features.kind)),
         }
 
     def load_state_dict(self, state: Mapping[str, Tensor]) -> None:
@@ -345,21 +449,44 @@ class LinearGaussianPolicy:
         missing = {"a", "A", "Sigma"} - set(state)
         if missing:
             raise ConfigError(f"state dict lacks {sorted(missing)}")
-        if "min_variance" in state:
-            mv = float(state["min_variance"])
-            check_positive("min_variance", mv, allow_zero=True)
-            self.min_variance = mv
-        self._set(state["a"], state["A"], state["Sigma"])
+        new = LinearGaussianPolicy.from_state_dict(state)
+        self.min_variance, self.features, self._context_dim = (
+            new.min_variance,
+            new.features,
+            new._context_dim,
+        )
+        self._set(new.a, new.A, new.Sigma)
 
     @classmethod
     def from_state_dict(cls, state: Mapping[str, Tensor]) -> LinearGaussianPolicy:
-        """Build a policy from `state_dict` output."""
+        """Build a policy from `state_dict` output (one saved before policy features is a
+        linear policy)."""
+        missing = {"a", "A", "Sigma"} - set(state)
+        if missing:
+            raise ConfigError(f"state dict lacks {sorted(missing)}")
         mv = float(state["min_variance"]) if "min_variance" in state else 1e-8
-        return cls(state["a"], state["A"], state["Sigma"], min_variance=mv)
+        k = int(state["features"]) if "features" in state else 0
+        if not 0 <= k < len(POLICY_FEATURES):
+            raise ConfigError(f"state dict's features={k} is not an index of {POLICY_FEATURES}")
+        C = int(state["context_dim"]) if "context_dim" in state else None
+        return cls(
+            state["a"], state["A"], state["Sigma"], mv, features=POLICY_FEATURES[k], context_dim=C
+        )
 
     def copy(self) -> LinearGaussianPolicy:
         """Independent deep copy."""
-        return LinearGaussianPolicy(self.a, self.A, self.Sigma, min_variance=self.min_variance)
+        return LinearGaussianPolicy(
+            self.a,
+            self.A,
+            self.Sigma,
+            min_variance=self.min_variance,
+            features=self.features.kind,
+            context_dim=self.context_dim,
+        )
 
     def __repr__(self) -> str:
-        return f"LinearGaussianPolicy(omega_dim={self.omega_dim}, context_dim={self.context_dim})"
+        feats = "" if self.features.kind == "linear" else f", features={self.features.kind!r}"
+        return (
+            f"LinearGaussianPolicy(omega_dim={self.omega_dim}, "
+            f"context_dim={self.context_dim}{feats})"
+        )

@@ -430,3 +430,29 @@ def test_covariance_fit_is_checked_at_construction():
         ContextualREPS(max_entropy_loss=-0.5)
     # the default (why: docs/results/upper_level_learners.md)
     assert ContextualREPS().covariance == "entropy"
+
+
+def test_quadratic_policy_features_learn_a_quadratic_optimum_a_linear_policy_cannot():
+    """omega*(s) = s^2 on s in [-1, 1]: REPS with a quadratic policy mean gets within 0.05 of
+    it; the linear policy's best is the constant 1/3 (error ~0.3 on average)."""
+    from gpreps.policies.upper import LinearGaussianPolicy
+
+    def run(kind: str) -> float:
+        g = torch.Generator().manual_seed(0)
+        learner = ContextualREPS(epsilon=0.5, policy_features=kind)
+        pol = learner.init_policy(
+            LinearGaussianPolicy.isotropic(torch.zeros(1, dtype=torch.float64), 1.0, 1)
+        )
+        assert pol.features.kind == kind
+        for _ in range(60):
+            s = 2 * torch.rand(400, 1, generator=g, dtype=torch.float64) - 1
+            om = pol.sample(s, g)
+            learner.update(pol, s, om, -((om - s**2) ** 2).sum(-1))
+        grid = torch.linspace(-1, 1, 41, dtype=torch.float64)[:, None]
+        return float((pol.mean(grid) - grid**2).abs().mean())
+
+    quad, lin = run("quadratic"), run("linear")
+    assert quad < 0.05, quad
+    assert lin > 0.2, lin
+    with pytest.raises(ConfigError, match="policy_features='cubic'"):
+        ContextualREPS(policy_features="cubic")

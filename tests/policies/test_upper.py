@@ -284,3 +284,54 @@ def test_unknown_covariance_fit_is_named():
             covariance="entropy",
             max_entropy_loss=-1.0,
         )
+
+
+# -- quadratic features of the mean ------------------------------------------------------
+def test_quadratic_fit_matches_least_squares_on_explicit_features():
+    """The quadratic policy's weighted ML mean is numpy's weighted least squares on [1, s1, s2,
+    s1^2, s1 s2, s2^2], and it recovers a quadratic mean that a linear policy cannot."""
+    rng = np.random.default_rng(3)
+    N, W = 200, 3
+    s = rng.uniform(-2, 2, (N, 2))
+    X = np.column_stack([np.ones(N), s, s[:, 0] ** 2, s[:, 0] * s[:, 1], s[:, 1] ** 2])
+    B = rng.normal(size=(6, W))
+    om = X @ B + 0.01 * rng.normal(size=(N, W))
+    w = rng.dirichlet(np.ones(N))
+    pol = random_policy().with_features("quadratic")
+    pol.fit(torch.tensor(s), torch.tensor(om), torch.tensor(w), ridge=0.0, min_variance=0.0)
+    sw = np.sqrt(w)[:, None]
+    beta, *_ = np.linalg.lstsq(X * sw, om * sw, rcond=None)
+    np.testing.assert_allclose(pol.a.numpy(), beta[0], atol=1e-9)
+    np.testing.assert_allclose(pol.A.numpy(), beta[1:].T, atol=1e-9)
+    np.testing.assert_allclose(pol.mean(torch.tensor(s)).numpy(), X @ beta, atol=1e-9)
+    assert np.abs(beta[1:] - B[1:]).max() < 0.01  # the quadratic terms are found
+    lin = random_policy()
+    lin.fit(torch.tensor(s), torch.tensor(om), torch.tensor(w), ridge=0.0, min_variance=0.0)
+    assert float(lin.Sigma.diagonal().max()) > 100 * float(pol.Sigma.diagonal().max())
+
+
+def test_with_features_keeps_the_distribution_and_round_trips():
+    pol = random_policy()
+    quad = pol.with_features("quadratic")
+    s = torch.randn(7, 2, dtype=DT)
+    om = torch.randn(7, 3, dtype=DT)
+    assert quad.A.shape == (3, 5) and quad.context_dim == 2
+    torch.testing.assert_close(quad.mean(s), pol.mean(s), rtol=0, atol=0)
+    torch.testing.assert_close(quad.log_prob(s, om), pol.log_prob(s, om))
+    buf = io.BytesIO()
+    torch.save(quad.state_dict(), buf)
+    buf.seek(0)
+    back = LinearGaussianPolicy.from_state_dict(torch.load(buf, weights_only=True))
+    assert back.features.kind == "quadratic" and back.context_dim == 2
+    torch.testing.assert_close(back.mean(s), quad.mean(s), rtol=0, atol=0)
+    other = random_policy()
+    other.load_state_dict(quad.state_dict())
+    assert other.features.kind == "quadratic" and other.A.shape == (3, 5)
+    old = {k: v for k, v in pol.state_dict().items() if k in ("a", "A", "Sigma")}
+    assert LinearGaussianPolicy.from_state_dict(old).features.kind == "linear"  # older files
+    with pytest.raises(ConfigError, match="only linear -> quadratic"):
+        quad.with_features("linear")
+    with pytest.raises(ShapeError, match="no context dimension has 4 quadratic"):
+        LinearGaussianPolicy(pol.a, torch.zeros(3, 4, dtype=DT), pol.Sigma, features="quadratic")
+    with pytest.raises(ConfigError, match="'cubic'"):
+        LinearGaussianPolicy(pol.a, pol.A, pol.Sigma, features="cubic")
