@@ -119,8 +119,11 @@ def descend(
         opt.step()
         if (k + 1) % 25 == 0 or k == 0:
             err = task.error(task.simulate(S, unit(S) @ coef.detach()), S).mean()
-            print(f"descent step {k + 1}: mean reward {float(r.mean()):.3f}, batch error "
-                  f"{float(err):.3f} m, {time.perf_counter() - t0:.0f} s", flush=True)
+            print(
+                f"descent step {k + 1}: mean reward {float(r.mean()):.3f}, batch error "
+                f"{float(err):.3f} m, {time.perf_counter() - t0:.0f} s",
+                flush=True,
+            )
     coef = (coef0 + z * scale).detach()
     return lambda S: unit(S) @ coef
 
