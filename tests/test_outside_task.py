@@ -1,30 +1,40 @@
 """A task written outside the package, trained and evaluated as a user would (docs/own_task.md).
 
-The user's folder (a copy of tests/outside_task/ in a temp dir: ``reach_task.py``,
-``conf/task/reach.yaml``, ``conf/model/reach.yaml``) is added with ``--config-dir conf`` and made
-importable with ``PYTHONPATH``; the console scripts run in subprocesses, so nothing of the test
-process (its sys.path, its cwd) helps. A user's mistakes end in one ``error:`` line, no traceback.
+The user's folder is docs/own_task.md's example as written: every fenced code block that starts
+with ``# my_project/<path>`` is written to ``<tmp>/my_project/<path>`` (``my_task.py``,
+``test_my_task.py``, ``conf/task/my_task.yaml``, ``conf/model/my_task.yaml``), so the page and
+the working code cannot part. Its own tests run under pytest from another directory; its folder
+is added with ``--config-dir conf`` and made importable with ``PYTHONPATH``; the console scripts
+run in subprocesses, so nothing of the test process (its sys.path, its cwd) helps. A user's
+mistakes end in one ``error:`` line, no traceback.
 """
 
 from __future__ import annotations
 
 import csv
-import importlib.util
 import os
+import re
 import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from gpreps.testing import check_task
+from gpreps.config import CONF_DIR
 
-FIXTURE = Path(__file__).resolve().parent / "outside_task"
+DOC = Path(__file__).resolve().parents[1] / "docs" / "own_task.md"
+#: a fenced block of the user's folder: its first line ``# my_project/<path>`` names the file
+FILE_BLOCK = re.compile(r"^```[a-z]*\n(# my_project/(\S+)\n.*?)^```$", re.M | re.S)
+FILES = {"my_task.py", "test_my_task.py", "conf/task/my_task.yaml", "conf/model/my_task.yaml"}
 BIN = Path(sys.executable).parent
 SMALL = ["logger=none", "trainer.progress=false"]
+
+
+def doc_files() -> dict[str, str]:
+    """``{path: text}`` of docs/own_task.md's blocks of the user's folder."""
+    return {path: text for text, path in FILE_BLOCK.findall(DOC.read_text())}
 
 
 def _script(name: str) -> str:
@@ -43,11 +53,15 @@ def _env(pythonpath: Path | None) -> dict:
 
 @pytest.fixture(scope="module")
 def user(tmp_path_factory) -> Path:
-    """The user's project folder, outside the package tree; ``reach_free`` is the same task
-    with no ``conf/model/reach_free.yaml``."""
+    """The user's project folder as docs/own_task.md writes it, outside the package tree;
+    ``my_task_free`` is the same task with no ``conf/model/my_task_free.yaml``."""
     d = tmp_path_factory.mktemp("user") / "my_project"
-    shutil.copytree(FIXTURE, d, ignore=shutil.ignore_patterns("__pycache__"))
-    shutil.copy(d / "conf" / "task" / "reach.yaml", d / "conf" / "task" / "reach_free.yaml")
+    for path, text in doc_files().items():
+        (d / path).parent.mkdir(parents=True, exist_ok=True)
+        (d / path).write_text(text)
+    task = d / "conf" / "task"
+    if (task / "my_task.yaml").exists():
+        shutil.copy(task / "my_task.yaml", task / "my_task_free.yaml")
     return d
 
 
@@ -71,7 +85,7 @@ def reps_run(user) -> Path:
     run = user / "outputs" / "reps"
     out = train(
         user,
-        "task=reach_free",
+        "task=my_task_free",
         "algorithm=reps",
         "trainer.max_episodes=40",
         *SMALL,
@@ -82,13 +96,33 @@ def reps_run(user) -> Path:
     return run
 
 
-def test_the_fixture_task_keeps_the_contract():
-    spec = importlib.util.spec_from_file_location("_user_reach_task", FIXTURE / "reach_task.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    check_task(module.ReachTask())  # with a least-squares default graph
-    graph = instantiate(OmegaConf.load(FIXTURE / "conf" / "model" / "reach.yaml"))
-    check_task(module.ReachTask(), graph=graph)  # with the user's conf/model/reach.yaml
+def test_the_doc_writes_the_whole_folder():
+    assert set(doc_files()) == FILES
+
+
+def test_the_docs_model_yaml_has_the_shipped_form(user):
+    """Each GP node's ``gp`` is a factory as in gpreps' own conf/model/ (``_target_``,
+    ``_partial_: true``), not the plain dict of options GPNode also takes."""
+    shipped = OmegaConf.load(Path(CONF_DIR) / "model" / "cannon.yaml").nodes.release
+    for name, node in OmegaConf.load(user / "conf" / "model" / "my_task.yaml").nodes.items():
+        assert node._target_ == shipped._target_, name
+        assert (node.gp._target_, node.gp._partial_) == (shipped.gp._target_, True), name
+
+
+def test_the_docs_own_tests_pass(user, tmp_path):
+    """test_my_task.py as a user runs it: from another directory, no PYTHONPATH (pytest puts
+    the test's folder on sys.path; the YAMLs are found from ``__file__``)."""
+    cmd = [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"]
+    out = subprocess.run(
+        [*cmd, str(user / "test_my_task.py")],
+        cwd=tmp_path,
+        env=_env(None),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "2 passed" in out.stdout, out.stdout
 
 
 def test_reps_trains_a_task_without_a_model_yaml(reps_run):
@@ -121,19 +155,19 @@ def test_gpreps_eval_runs_the_users_task(reps_run, user, tmp_path):
         text=True,
         timeout=300,
     )
-    assert_one_line_error(
-        out,
-        "gpreps-eval",
-        "task._target_='reach_task.ReachTask' cannot be imported: "
-        "No module named 'reach_task' (is its module installed, or its folder on PYTHONPATH?)",
+    message = (
+        "task._target_='my_task.MyTask' cannot be imported: "
+        "No module named 'my_task' (is its module installed, or its folder on PYTHONPATH?)"
     )
+    assert_one_line_error(out, "gpreps-eval", message)
+    assert message in DOC.read_text()  # as the page's table says
 
 
 def test_gpreps_learns_the_users_model_yaml(user):
     run = user / "outputs" / "gpreps"
     out = train(
         user,
-        "task=reach",
+        "task=my_task",
         "algorithm=gpreps",
         "trainer.max_episodes=12",
         "algorithm.source.num_samples=50",
@@ -143,18 +177,18 @@ def test_gpreps_learns_the_users_model_yaml(user):
     )
     assert out.returncode == 0, out.stderr
     assert "gpreps: after 12 real episodes" in out.stdout
-    assert "plant:" in (run / ".hydra" / "config.yaml").read_text()  # conf/model/reach.yaml
+    assert "plant:" in (run / ".hydra" / "config.yaml").read_text()  # conf/model/my_task.yaml
 
 
 MISTAKES = {
     "no model YAML": (
-        ["task=reach_free", "algorithm=gpreps"],
-        "conf/model/reach_free.yaml is not on the config search path",
+        ["task=my_task_free", "algorithm=gpreps"],
+        "conf/model/my_task_free.yaml is not on the config search path",
     ),
-    "model null": (["task=reach", "algorithm=gpreps", "model=null"], "model=null removed it"),
+    "model null": (["task=my_task", "algorithm=gpreps", "model=null"], "model=null removed it"),
     "unimportable task": (
-        ["task=reach", "algorithm=reps", "task._target_=not_on_path.ReachTask"],
-        "task._target_='not_on_path.ReachTask' cannot be imported: No module named 'not_on_path'",
+        ["task=my_task", "algorithm=reps", "task._target_=not_on_path.MyTask"],
+        "task._target_='not_on_path.MyTask' cannot be imported: No module named 'not_on_path'",
     ),
 }
 

@@ -1,34 +1,12 @@
 """The Task contract: the "real system" a policy is learned for.
 
-A task is one file plus one YAML (``conf/task/<name>.yaml``, every constant there). Subclasses of
-:class:`Task` (all the model-free learners need)
+A task is one file plus one YAML (``conf/task/<name>.yaml``, every constant there). The
+contract is written whole in the docstrings of :class:`Task` (what every learner needs) and
+:class:`ModelBasedTask` (what GPREPS needs besides); docs/own_task.md shows a task written to it,
+docs/shapes.md the shapes, and :func:`gpreps.testing.check_task` checks what it can of it.
 
-must override:
-    ``omega_dim`` (property), ``initial_policy()``, ``simulate(contexts, omegas, generator)``
-    (or ``execute`` alone for a physical robot), ``reward(outcome, contexts)``,
-    ``error(outcome, contexts)``;
-may override:
-    ``execute`` (one real episode; default: ``simulate`` with a batch of one),
-    ``flags`` (task flags such as ``fell``), ``metrics`` (further per-episode numbers),
-    ``reward_terms`` (the reward's costs, for the model diagnostics),
-    ``sample_contexts`` (default: uniform in the box),
-    ``eval_contexts`` (default: a grid over the box), ``eval_sets`` (further named sets of
-    evaluation contexts, default none), ``outcome_depends_on_context`` (False
-    allows REPS + extra context).
-
-A task GPREPS can learn forward models of subclasses :class:`ModelBasedTask` and also
-
-must set and override:
-    ``model_nodes`` (the node names its rollout uses; ``conf/model/<task>.yaml`` defines
-    exactly these), ``node_data(name, contexts, omegas, outcome)`` (what each node learns
-    from), ``rollout(graph, contexts, omegas, L, generator)`` (how the nodes chain into
-    predicted outcomes).
-
-The contract is one-way: a task never sees the episode store; the sample source stacks the real
-episodes into tensors and hands them to ``node_data``.
-
-Shapes (see docs/shapes.md): ``contexts: (B..., C)``, ``omegas: (B..., W)``; an outcome is a dict of
-tensors with the same leading ``B...``; ``reward``/``error`` return ``(B...,)``.
+The contract is one-way: a task never sees the episode store; the Trainer and the sample sources
+call the task with tensors.
 """
 
 from __future__ import annotations
@@ -46,11 +24,59 @@ Outcome = dict[str, torch.Tensor]
 
 
 class Task(ABC):
-    """Base class of every task. See the module docstring for what to override."""
+    """The real system, as every learner needs it (the model-free ones need nothing more).
 
-    #: False when the outcome tau does not depend on the context (the throw does not know the
-    #: target), so one real outcome can be re-scored for many contexts (REPS + extra context):
-    #: only if the same omegas and generator give the same outcome under any contexts.
+    Must override: ``omega_dim`` (property), ``initial_policy()``, ``simulate(contexts, omegas,
+    generator)``, ``reward(outcome, contexts)``, ``error(outcome, contexts)``. May override:
+    ``execute`` (one real episode: a physical robot's; it still needs ``simulate`` for the
+    evaluation, docs/real_robot.md), ``episode_duration``, ``batch_execution``,
+    ``outcome_depends_on_context``, ``sample_contexts``, ``eval_contexts``, ``eval_sets``,
+    ``flags``, ``metrics``, ``reward_terms``, ``figure``. The constructor takes the context box
+    (``context_names``, ``context_low``, ``context_high``) and ``eval_grid`` from the YAML.
+
+    What a task promises; each method's docstring says more:
+
+    Shapes, dtypes, devices
+        ``simulate`` gets ``contexts (B, C)`` and ``omegas (B, W)``, float64 CPU tensors, and
+        returns an outcome: a dict of CPU tensors ``(B, ...)``, the same fields and trailing
+        shapes for every input (the sources stack stored episodes with ``torch.stack``);
+        ``execute`` the same for one unbatched episode. ``reward``, ``error``, ``flags``,
+        ``metrics`` and ``reward_terms`` score outcome fields ``(B..., ...)`` with
+        ``contexts (B..., C)`` for any leading shape, none included, each item on its own, and
+        return ``(B...,)`` tensors on the inputs' device: the Trainer scores one episode, the
+        evaluation ``(E,)``, REPS + extra context ``(N, K)`` expanded views; GPREPS scores its
+        rollouts ``(M, L)`` with ``reward`` in the roll-out's dtype (float32 by default) and
+        device.
+    Finite
+        The outcome, its reward and its error are finite for every context in the box
+        (episodes are drawn from all of it, REPS + extra context re-scores outcomes anywhere in
+        it, one nan makes ``eval_error`` nan). A non-finite outcome entry or reward marks a
+        failed episode instead (stored, never learned from): how a diverged simulation or a
+        physical robot reports a failure.
+    Inputs untouched
+        No method modifies its arguments in place: the Trainer stores the contexts and omegas
+        it simulated, REPS + extra context scores views of the stored outcomes.
+    Randomness
+        All randomness of ``simulate``, ``execute`` and ``sample_contexts`` comes from their
+        ``generator``, none from the global RNG: the Trainer derives each episode's generator
+        from the seed and the episode's index, so a resumed run repeats an uninterrupted one.
+        Item k of a ``simulate`` batch depends on ``contexts[k]``, ``omegas[k]`` and noise drawn
+        for it alone.
+    Contexts
+        ``sample_contexts``, ``eval_contexts`` and ``eval_sets`` give float64 ``(n, C)`` inside
+        the box; the evaluation contexts are the same at every call.
+
+    :func:`gpreps.testing.check_task` checks the shapes, the randomness, batched ``simulate``
+    against ``execute``, ``batch_execution``, ``outcome_depends_on_context`` and that
+    ``sample_contexts`` stays in the box; finiteness, untouched inputs, devices and
+    ``eval_contexts`` inside the box are the author's to keep.
+    """
+
+    #: False promises that the outcome does not depend on the context (the throw does not know
+    #: the target): the same omegas and generator give the same outcome under any contexts, in
+    #: ``simulate`` and in a ModelBasedTask's ``rollout``. REPS + extra context, the learner
+    #: that uses it, then re-scores each real outcome with the reward for other contexts (it
+    #: refuses a task with True).
     outcome_depends_on_context: bool = True
 
     def __init__(
@@ -93,19 +119,25 @@ class Task(ABC):
 
     # -- contexts ------------------------------------------------------------------------
     def sample_contexts(self, n: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Draw ``n`` contexts from mu(s): ``(n, C)`` (default: uniform over the box)."""
+        """Draw ``n`` contexts from mu(s): float64 ``(n, C)`` inside the box, all randomness
+        from ``generator`` (the Trainer draws real episode i's context, then its omega, from
+        one generator derived from the seed and i). Default: uniform over the box."""
         u = torch.rand(n, self.context_dim, generator=generator, dtype=torch.float64)
         return self.context_low + u * (self.context_high - self.context_low)
 
     def eval_sets(self) -> dict[str, torch.Tensor]:
-        """Further fixed sets of evaluation contexts, ``{name: (E_k, C)}`` inside the box,
+        """Further fixed sets of evaluation contexts, ``{name: (E_k, C)}`` float64 inside the box,
         reported beside :meth:`eval_contexts` (the Trainer's ``eval_<name>_error``, ...;
         ``gpreps-eval --set NAME``): e.g. the context distribution a paper evaluated on.
         Default none."""
         return {}
 
     def eval_contexts(self) -> torch.Tensor:
-        """The fixed evaluation contexts ``(E, C)``: a grid spanning the context box."""
+        """The fixed evaluation contexts, float64 ``(E, C)`` with E >= 1, inside the box and
+        the same at every call: the Trainer evaluates the policy mean on them (``eval_error``,
+        ...) at the start, every ``eval_every`` updates and after the last; ``gpreps-eval
+        --set grid`` refuses contexts outside the box. Default: a grid spanning the box,
+        ``eval_grid`` points a dimension."""
         axes = [
             torch.linspace(float(lo), float(hi), g, dtype=torch.float64)
             if g > 1
@@ -132,26 +164,37 @@ class Task(ABC):
     # -- policy --------------------------------------------------------------------------
     @abstractmethod
     def initial_policy(self) -> LinearGaussianPolicy:
-        """The upper-level policy the learners start from."""
+        """The upper-level policy the learners start from, of the task's C and W (checked
+        when the Trainer is built)."""
 
     # -- the system ----------------------------------------------------------------------
     def simulate(
         self, contexts: torch.Tensor, omegas: torch.Tensor, generator: torch.Generator | None = None
     ) -> Outcome:
-        """Run a batch of episodes on the simulator: ``contexts (B, C)``, ``omegas (B, W)``.
+        """Run a batch of episodes on the simulator: ``contexts (B, C)``, ``omegas (B, W)``,
+        float64 on the CPU -> outcome ``{field: (B, ...)}``, CPU tensors of the same fields and
+        trailing shapes for every input, finite over the whole context box. The inputs are left
+        as they are.
 
         All randomness comes from ``generator`` (the same seed repeats). Item k depends only on
         ``contexts[k]``, ``omegas[k]`` and noise drawn for it alone: a noise-free simulator's
         item k equals ``execute(contexts[k], omegas[k])``, a noisy one's has its distribution.
+        The Trainer evaluates with one batch of the evaluation contexts, and runs its real
+        episodes as batches where ``batch_execution`` is set.
         """
         raise NotImplementedError(f"{type(self).__name__} has no batched simulator")
 
     def execute(
         self, context: torch.Tensor, omega: torch.Tensor, generator: torch.Generator | None = None
     ) -> tuple[Outcome, float]:
-        """Run ONE real episode: ``context (C,)``, ``omega (W,)`` -> (outcome, seconds).
+        """Run ONE real episode: ``context (C,)``, ``omega (W,)`` -> (outcome, seconds), the
+        outcome's fields those of :meth:`simulate` without the batch dimension, the seconds of
+        real experience it took. Without ``batch_execution`` the Trainer calls it once per real
+        episode and stores each before the next starts.
 
-        A physical robot overrides this. The default runs :meth:`simulate` on a batch of one.
+        A physical robot overrides this; it reports a failed episode (tracking lost) as an
+        outcome with non-finite entries, not an exception (which ends the run). The default
+        runs :meth:`simulate` on a batch of one.
         """
         out = self.simulate(context[None], omega[None], generator)
         return {k: v[0] for k, v in out.items()}, self.episode_duration
@@ -159,43 +202,91 @@ class Task(ABC):
     #: seconds of real experience one episode costs (for experience-based curves)
     episode_duration: float = 0.0
 
-    #: True only for a noise-free simulator: the Trainer may run the new episodes of an update
-    #: as one batched ``simulate`` call with the first episode's generator (then stores them one
-    #: by one). Never set it for a physical system.
+    #: True promises a noise-free simulator: the Trainer then runs the new episodes of an update
+    #: as one ``simulate`` call with the first episode's generator, ``execute`` not called and
+    #: each episode counted ``episode_duration`` seconds, and stores them one by one. A noisy
+    #: batch would not repeat after a resume (the first episode differs), so a noisy task (an
+    #: instance may set it from its noise in ``__init__``) and a physical system leave it False.
     batch_execution: bool = False
 
     # -- scoring (batched over any leading shape) ----------------------------------------
     @abstractmethod
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        """The known reward r(tau, s): ``(B...,)``."""
+        """The known reward r(tau, s): outcome fields ``(B..., ...)``, ``contexts (B..., C)``
+        -> ``(B...,)`` on the inputs' device, for any leading shape (none included), each item
+        on its own. It also scores a ModelBasedTask's rollouts, ``(M, L)`` in the roll-out's
+        dtype and device; a non-finite reward makes a real episode a failed one."""
 
     @abstractmethod
     def error(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        """The task's accuracy metric (lower is better): ``(B...,)``."""
+        """The task's accuracy metric (lower is better; ``eval_error``): ``(B...,)`` as
+        :meth:`reward`."""
 
     def reward_terms(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
-        """The reward's costs ``{name: (B...,)}``, minus their sum being the reward, where the
-        reward is such a sum (GPREPS's model diagnostics report each term's predicted and true
-        value, ``model_<name>_bias``); default none."""
+        """The reward's costs ``{name: (B...,)}`` (shapes as :meth:`reward`), minus their sum
+        being the reward, where the reward is such a sum (GPREPS's model diagnostics report each
+        term's predicted and true value, ``model_<name>_bias``; ``gpreps_reward_decomposition``
+        learns each and checks the sum); default none."""
         return {}
 
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Task flags (e.g. ``{"fell": (B...,)}`` in {0, 1}); default none."""
+        """Task flags ``{name: (B...,)}`` in {0, 1} (e.g. ``fell``), shapes as :meth:`reward`:
+        stored with each real episode, their mean over the evaluation contexts logged as
+        ``eval_<name>_rate``; default none."""
         return {}
 
     def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Further per-episode numbers to report (``{name: (B...,)}``; the Trainer logs the
+        """Further per-episode numbers to report (``{name: (B...,)}`` as :meth:`reward`; the
+        Trainer logs the
         mean over the evaluation contexts as ``eval_<name>``, nan entries not counted, so a
         metric of a region of contexts is nan outside it); default none."""
         return {}
 
     def figure(self, policy):
-        """A figure of the policy's behaviour for the logs (default: none)."""
+        """A figure of the policy's behaviour for the logs (default: none). The Trainer draws
+        it without gradients and restores the global RNG afterwards; one that fails is a
+        warning."""
         return None
 
 
 class ModelBasedTask(Task):
-    """A task with a decomposed forward model (GPREPS); see the module docstring."""
+    """A task whose forward model GPREPS learns in parts: the named nodes of a
+    :class:`~gpreps.models.graph.ForwardModelGraph` (``conf/model/<task>.yaml``).
+
+    Must set and override, besides :class:`Task`'s: ``model_nodes``, ``node_data(name,
+    contexts, omegas, outcome)``, ``rollout(graph, contexts, omegas, L, generator)``. May
+    override ``true_node``. ``training_data`` is what the sample source calls; leave it.
+
+    What it promises, besides :class:`Task`'s:
+
+    ``model_nodes``
+        Distinct names, at least one; the graph's nodes are exactly these (checked when the
+        Trainer is built).
+    ``node_data``
+        From the real (non-failed) episodes, stacked by the source (``contexts (N, C)``,
+        ``omegas (N, W)`` float64, outcome fields ``(N, ...)`` as stored), each node's training
+        data ``X (n, d)``, ``Y (n, D)``, floating point, n >= 1, d and D whatever N is. Rows
+        that belong together stay together: row i of X and row i of Y are one example (the
+        graph drops non-finite rows, a node may keep a subset of rows, X and Y alike). The rows
+        of N episodes are those of each episode alone, concatenated in episode order: the
+        held-out model errors take the node data of the newest episodes alone, PILCO's
+        ``subset: recent`` the last rows.
+    ``rollout``
+        ``contexts (M, C)``, ``omegas (M, W)`` in the source's dtype (``float32`` by default:
+        float32 roll-outs are allowed, so compute in the inputs' dtype) and on its device, and
+        the fitted graph cast to the same. It returns outcome fields ``(M, L, ...)`` with
+        ``simulate``'s trailing shapes, on the inputs' device, that ``reward`` scores as
+        ``(M, L)``. It uses the graph it is given, every node of ``model_nodes``, each with
+        inputs of the d its ``node_data`` gives; trajectory l of sample j uses ``contexts[j]``
+        and ``omegas[j]`` only; and it propagates the graph's noise per trajectory: every node
+        call gets standard normals drawn for each trajectory from ``generator`` (a CPU
+        generator: draw on the CPU, then move them to the inputs' device), none shared by the
+        L trajectories, so that their spread is the model's. A trajectory that goes non-finite
+        is left out of its sample's mean.
+
+    :func:`gpreps.testing.check_model` (run by ``check_task``) checks the names, the shapes of
+    ``node_data`` (not the concatenation), and ``rollout``'s rules but its dtype and device.
+    """
 
     #: the forward-model nodes :meth:`rollout` uses, by name (``conf/model/<task>.yaml``)
     model_nodes: tuple[str, ...] = ()
@@ -205,7 +296,9 @@ class ModelBasedTask(Task):
         self, name: str, contexts: torch.Tensor, omegas: torch.Tensor, outcome: Outcome
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """Training data ``X (n, d)``, ``Y (n, D)`` of node ``name`` from N real episodes:
-        ``contexts (N, C)``, ``omegas (N, W)``, ``outcome`` fields ``(N, ...)``."""
+        ``contexts (N, C)``, ``omegas (N, W)``, ``outcome`` fields ``(N, ...)``; row i of X
+        goes with row i of Y, and the rows of N episodes are each episode's, concatenated in
+        order (class docstring)."""
 
     @abstractmethod
     def rollout(
@@ -217,9 +310,10 @@ class ModelBasedTask(Task):
         generator: torch.Generator,
     ) -> Outcome:
         """L predicted outcomes per ``(context, omega)`` of ``contexts (M, C)``, ``omegas
-        (M, W)`` through the fitted ``graph``: fields ``(M, L, ...)``. Trajectory l of sample j
-        uses ``contexts[j]`` and ``omegas[j]`` only, with noise drawn per trajectory from
-        ``generator``; every node of :attr:`model_nodes` is used."""
+        (M, W)`` (the roll-out's dtype and device) through the fitted ``graph``: fields
+        ``(M, L, ...)``. Trajectory l of sample j uses ``contexts[j]`` and ``omegas[j]`` only,
+        with noise drawn per trajectory from ``generator``; every node of :attr:`model_nodes`
+        is used (class docstring)."""
 
     def true_node(self, name: str):
         """The simulator's own answer for node ``name``, as a
