@@ -18,12 +18,8 @@ in a profile, most of it in the backward). Here ``K_fu`` is one GEMM of features
 ``exp`` per cache-sized chunk of the data, recomputed chunk by chunk in a closed-form
 backward, so no ``(D, N, m)`` array and no autograd graph over one exists.
 
-Measured with ``python -m gpreps.bench.evidence --num-train 2000 --inducing 100 --input-dim 12
---output-dim 8`` (FITC, value + gradient of every parameter, one thread, medians of 7; torch
-2.13, GPyTorch 1.15.2; the shared 2-core development VM under load, three runs): 70-109 ms
-here vs 178-275 ms for GPyTorch (2.5-2.7x); the value alone 37-45 vs 64-81 ms (1.7-1.8x).
-``--approximation vfe``: 104 vs 307 ms (2.9x); ``--inducing 50 --output-dim 4``: 26 vs 74 ms
-(2.8x). Both agree to round-off (values 2e-16, gradients 3e-12 relative).
+How much faster, with the command that measures it (``python -m gpreps.bench.evidence``):
+docs/results/speed.md, "The sparse GP's evidence".
 """
 
 from __future__ import annotations
