@@ -2,32 +2,24 @@
 the composition root's checks (gpreps.config) name the keys the user sets."""
 
 import re
-from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
 from hydra.errors import MissingConfigException
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from gpreps.config import CONF_DIR, build_component, build_trainer
+from gpreps.config import build_component, build_trainer
 from gpreps.errors import ConfigError
-
-CONF = Path(CONF_DIR)
+from tests.helpers import CONF, compose_config
 
 
 def options(group: str) -> list[str]:
     return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
 
 
-def compose_cfg(overrides: list[str], **kwargs):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=overrides, **kwargs)
-
-
 @pytest.mark.parametrize("task", options("task"))
 def test_every_task_instantiates(task):
-    cfg = compose_cfg([f"task={task}"])
+    cfg = compose_config([f"task={task}"])
     t = instantiate(cfg.task)
     assert list(cfg.task.get("context_names", [])) == t.context_names  # the pendulum has none
     assert t.initial_policy().omega_dim == t.omega_dim
@@ -36,33 +28,33 @@ def test_every_task_instantiates(task):
 @pytest.mark.parametrize("algorithm", options("algorithm"))
 def test_every_algorithm_builds_a_trainer(algorithm, tmp_path):
     task = "pendulum" if algorithm == "pilco" else "cannon"  # PILCO is single-context
-    cfg = compose_cfg([f"algorithm={algorithm}", f"task={task}", "logger=none"])
+    cfg = compose_config([f"algorithm={algorithm}", f"task={task}", "logger=none"])
     trainer = build_trainer(cfg, tmp_path)
     assert trainer.policy.omega_dim == trainer.task.omega_dim
 
 
 @pytest.mark.parametrize("logger", options("logger"))
 def test_every_logger_instantiates(logger, tmp_path):
-    cfg = compose_cfg([f"logger={logger}"])
+    cfg = compose_config([f"logger={logger}"])
     instantiate(cfg.logger, run_dir=str(tmp_path)).close()
 
 
 @pytest.mark.parametrize("experiment", options("experiment"))
 def test_every_experiment_composes(experiment, tmp_path):
-    cfg = compose_cfg([f"experiment={experiment}", "logger=none"])
+    cfg = compose_config([f"experiment={experiment}", "logger=none"])
     build_trainer(cfg, tmp_path)
 
 
 def test_unknown_group_option_is_named():
     with pytest.raises(MissingConfigException, match="nosuchtask"):
-        compose_cfg(["task=nosuchtask"])
+        compose_config(["task=nosuchtask"])
 
 
 # -- the optional model group ----------------------------------------------------------------
 @pytest.mark.parametrize("task", ["cannon", "throwing"])
 @pytest.mark.parametrize("algorithm", ["gpreps", "gpreps_ccmaes"])
 def test_gpreps_picks_the_model_named_after_the_task(task, algorithm):
-    cfg = compose_cfg([f"task={task}", f"algorithm={algorithm}"])
+    cfg = compose_config([f"task={task}", f"algorithm={algorithm}"])
     assert OmegaConf.to_container(cfg.model) == OmegaConf.to_container(
         OmegaConf.load(CONF / "model" / f"{task}.yaml")
     )
@@ -78,7 +70,7 @@ def no_model_task(tmp_path):
 
 
 def test_model_free_algorithm_runs_a_task_without_model_yaml(no_model_task, tmp_path):
-    cfg = compose_cfg([no_model_task, "task=free", "algorithm=reps", "logger=none"])
+    cfg = compose_config([no_model_task, "task=free", "algorithm=reps", "logger=none"])
     assert "model" not in cfg
     trainer = build_trainer(cfg, tmp_path / "run")
     assert trainer.task.context_names == ["distance", "height"]
@@ -98,7 +90,7 @@ def test_model_free_algorithm_runs_a_task_without_model_yaml(no_model_task, tmp_
     ],
 )
 def test_a_missing_model_is_a_one_line_config_error(no_model_task, tmp_path, overrides, message):
-    cfg = compose_cfg([no_model_task, *overrides, "logger=none"], return_hydra_config=True)
+    cfg = compose_config([no_model_task, *overrides, "logger=none"], return_hydra_config=True)
     with pytest.raises(ConfigError, match=message) as e:
         build_trainer(cfg, tmp_path / "run")
     assert "\n" not in str(e.value)
@@ -106,7 +98,7 @@ def test_a_missing_model_is_a_one_line_config_error(no_model_task, tmp_path, ove
 
 
 def test_model_free_algorithm_ignores_a_removed_model(tmp_path):
-    cfg = compose_cfg(["task=cannon", "algorithm=reps", "~model", "logger=none"])
+    cfg = compose_config(["task=cannon", "algorithm=reps", "~model", "logger=none"])
     assert "model" not in cfg
     build_trainer(cfg, tmp_path)
 
@@ -145,7 +137,7 @@ def test_a_target_that_cannot_be_imported_is_one_line(target, message):
     ],
 )
 def test_schedule_errors_name_the_config_key(tmp_path, override, message):
-    cfg = compose_cfg(["algorithm=reps", "logger=none", override])
+    cfg = compose_config(["algorithm=reps", "logger=none", override])
     with pytest.raises(ConfigError, match="^" + re.escape(message)):
         build_trainer(cfg, tmp_path / "run")
     assert not (tmp_path / "run").exists()
@@ -183,16 +175,16 @@ def test_a_run_config_naming_the_old_pilco_source_builds_and_resumes(tmp_path):
     from gpreps.config import guard_resume, run_config_path
     from gpreps.sources.pilco import PilcoDynamics
 
-    old = compose_cfg(
+    old = compose_config(
         [*OLD_PILCO_SOURCE, "algorithm.source._target_=gpreps.learners.pilco.PilcoDynamics"]
     )
     assert type(build_trainer(old, tmp_path / "old").source) is PilcoDynamics
-    new = compose_cfg(OLD_PILCO_SOURCE)
+    new = compose_config(OLD_PILCO_SOURCE)
     assert new.algorithm.source._target_ == "gpreps.sources.pilco.PilcoDynamics"
     run_dir = tmp_path / "resumed"
     run_config_path(run_dir).parent.mkdir(parents=True)
     run_config_path(run_dir).write_text(OmegaConf.to_yaml(old))
     assert guard_resume(new, run_dir) == {}
-    other = compose_cfg([*OLD_PILCO_SOURCE, "algorithm.source.max_points=50"])
+    other = compose_config([*OLD_PILCO_SOURCE, "algorithm.source.max_points=50"])
     with pytest.raises(ConfigError, match="algorithm.source.max_points"):
         guard_resume(other, run_dir)  # the guard still compares everything else

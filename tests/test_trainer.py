@@ -4,21 +4,15 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 
 from gpreps.config import build_trainer
 from gpreps.errors import ConfigError, StoreError
 from gpreps.trainer import Trainer, load_policy
-
-CONF = Path(__file__).resolve().parents[1] / "conf"
+from tests.helpers import compose_config, episodes
 
 
 def make(tmp_path, *overrides, name="run"):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose(
-            config_name="config",
-            overrides=["task=cannon", "logger=none", "trainer.progress=false", *overrides],
-        )
+    cfg = compose_config(["task=cannon", "logger=none", "trainer.progress=false", *overrides])
     return build_trainer(cfg, tmp_path / name)
 
 
@@ -301,20 +295,6 @@ def test_gpreps_logs_each_models_held_out_error_from_the_second_update(tmp_path)
     assert rows[1]["model_flight_error"] == "" and float(rows[2]["model_flight_error"]) >= 0
 
 
-def _episodes(task, n, seed=0):
-    from gpreps.data import Episode
-
-    g = torch.Generator().manual_seed(seed)
-    policy = task.initial_policy()
-    out = []
-    for i in range(n):
-        c = task.sample_contexts(1, g)[0]
-        w = policy.sample(c[None], g)[0].to(torch.float64)
-        o, _ = task.execute(c, w, g)
-        out.append(Episode(i, c, w, float(task.reward(o, c)), o))
-    return out
-
-
 def _errors(eps, break_node=None, predict=None):
     from gpreps.models.graph import ForwardModelGraph, GPNode
     from gpreps.sources import ModelRollouts
@@ -342,7 +322,7 @@ def _errors(eps, break_node=None, predict=None):
 def test_a_bad_model_has_a_larger_error_than_a_fitted_one():
     from gpreps.tasks.cannon import CannonTask
 
-    eps = _episodes(CannonTask(), 20)
+    eps = episodes(CannonTask(), 20, dtype=torch.float64)
     good = _errors(eps)  # fitted on 16 episodes, tested on 4 more
     assert set(good) == {"model_release_error", "model_flight_error"}
     # the delta node's prediction is of the next state, compared with the next state
@@ -366,7 +346,7 @@ def test_gp_direct_logs_its_reward_models_held_out_error():
     from gpreps.tasks.cannon import CannonTask
 
     task = CannonTask()
-    eps = _episodes(task, 12)
+    eps = episodes(task, 12, dtype=torch.float64)
     src = GPDirect(num_samples=5, gp={"num_inducing": 10, "iterations": 20})
     policy = task.initial_policy()
     assert "model_reward_error" not in src.draw(eps[:8], policy, task, torch.Generator()).info

@@ -21,6 +21,7 @@ from gpreps.models.moment_matching import SEGP
 from gpreps.sources.pilco import PilcoDynamics, PilcoModel, check_task
 from gpreps.tasks.cannon import CannonTask
 from gpreps.tasks.pendulum import PendulumTask
+from tests.helpers import rollouts
 
 DT = torch.float64
 
@@ -31,10 +32,9 @@ def short_task(**kw) -> PendulumTask:
 
 
 def episodes(task, n=3, seed=0) -> list[Episode]:
-    c = torch.zeros(n, 0, dtype=DT)
-    g = torch.Generator().manual_seed(seed)
-    w = task.initial_policy().sample(c, g)
-    out = task.simulate(c, w, g)
+    """``n`` episodes of the initial controller, simulated in one batch (no context); their
+    reward and error are left 0."""
+    c, w, out = rollouts(task, n, seed, contexts=torch.zeros(n, 0, dtype=DT))
     return [
         Episode(i, c[i], w[i], 0.0, {k: v[i] for k, v in out.items()}, 0.0, {}, False, 0.25)
         for i in range(n)

@@ -3,21 +3,19 @@
 from __future__ import annotations
 
 from functools import partial
-from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-from gpreps.data import Episode, stack_outcomes
+from gpreps.data import stack_outcomes
 from gpreps.errors import ConfigError
 from gpreps.models.gp import SparseGP
 from gpreps.models.graph import GPNode
 from gpreps.sources import GPDirect
 from gpreps.tasks.cannon import CannonTask
+from tests.helpers import compose_config, episodes
 
-CONF = Path(__file__).resolve().parents[2] / "conf"
 SMALL = ["num_inducing=6", "iterations=3"]
 
 
@@ -37,22 +35,6 @@ def _reset():
     RecordingGP.built.clear()
 
 
-def compose_cfg(overrides: list[str]):
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(config_name="config", overrides=overrides)
-
-
-def episodes(task, n: int):
-    g = torch.Generator().manual_seed(0)
-    policy, out = task.initial_policy(), []
-    for i in range(n):
-        c = task.sample_contexts(1, g)[0]
-        w = policy.sample(c[None], g)[0]
-        o, _ = task.execute(c, w, g)
-        out.append(Episode(i, c, w, float(task.reward(o, c)), o))
-    return out
-
-
 def _data(n: int = 20):
     g = torch.Generator().manual_seed(0)
     X = torch.rand(n, 2, generator=g, dtype=torch.float64)
@@ -61,7 +43,7 @@ def _data(n: int = 20):
 
 def test_node_fits_the_gp_class_named_by_target():
     target = f"{__name__}.RecordingGP"
-    cfg = compose_cfg(
+    cfg = compose_config(
         [
             "task=cannon",
             "algorithm=gpreps",
@@ -91,7 +73,7 @@ def test_node_fits_the_gp_class_named_by_target():
 
 
 def test_gp_direct_fits_the_gp_class_named_by_target():
-    cfg = compose_cfg(
+    cfg = compose_config(
         [
             "task=cannon",
             "algorithm=gp_direct",
@@ -108,7 +90,7 @@ def test_gp_direct_fits_the_gp_class_named_by_target():
 
 
 def test_command_line_overrides_reach_the_factory():
-    cfg = compose_cfg(
+    cfg = compose_config(
         ["task=throwing", "algorithm=gpreps", "model.nodes.dynamics.gp.num_inducing=300"]
     )
     graph = instantiate(cfg.model)

@@ -3,10 +3,10 @@
 import pytest
 import torch
 
-from gpreps.data import Episode
 from gpreps.models.graph import ForwardModelGraph, GPNode, KnownNode
 from gpreps.sources import GaussianContexts, ModelRollouts
 from gpreps.tasks.cannon import CannonTask
+from tests.helpers import episodes
 
 
 class TrueRelease(KnownNode):
@@ -25,18 +25,6 @@ class TrueFlight(KnownNode):
 
     def function(self, X):
         return self.task.flight(X)[..., 1, :]
-
-
-def episodes(task, n=8, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    policy = task.initial_policy()
-    out = []
-    for i in range(n):
-        c = task.sample_contexts(1, g)[0]
-        w = policy.sample(c[None], g)[0]
-        o, _ = task.execute(c, w, g)
-        out.append(Episode(i, c, w, float(task.reward(o, c)), o))
-    return out
 
 
 def test_known_nodes_reproduce_the_true_expected_reward():
@@ -60,7 +48,7 @@ def test_rollout_shapes_and_seeded_repeat():
             "flight": GPNode(delta=True, max_points=200, gp={"num_inducing": 10, "iterations": 20}),
         }
     )
-    eps = episodes(task)
+    eps = episodes(task, n=8)
     src = ModelRollouts(graph, num_samples=7, num_trajectories=4)
     policy = task.initial_policy()
     a = src.draw(eps, policy, task, torch.Generator().manual_seed(3))

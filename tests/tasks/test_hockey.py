@@ -18,6 +18,7 @@ pytest.importorskip("pytorch_kinematics")
 from gpreps.errors import ConfigError, NonFiniteError, ShapeError  # noqa: E402
 from gpreps.tasks.hockey import HockeyTask, hermite_upsample, quintic_profile  # noqa: E402
 from gpreps.testing import check_task  # noqa: E402
+from tests.helpers import compose_config, rollouts  # noqa: E402
 
 pytestmark = pytest.mark.pybullet
 torch.set_num_threads(1)
@@ -35,10 +36,7 @@ def gp_graph():
 @pytest.fixture(scope="module")
 def episodes(task):
     """15 episodes of the initial policy (contexts uniform in the box)."""
-    g = torch.Generator().manual_seed(0)
-    ctx = task.sample_contexts(15, g)
-    omegas = task.initial_policy().sample(ctx, g)
-    return ctx, omegas, task.simulate(ctx, omegas)
+    return rollouts(task, 15, simulator_noise=False)
 
 
 @pytest.fixture(scope="module")
@@ -341,11 +339,9 @@ def test_rollout_predicts_the_mean_shot_at_the_grid_centre(task, episodes):
 
 # -- the tracked observation ----------------------------------------------------------------
 def test_tracked_task_observes_the_pucks_and_scores_the_true_travel():
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
-    with initialize_config_dir(config_dir=str(YAML.parents[1]), version_base=None):
-        cfg = compose("config", overrides=["task=hockey_tracked", "algorithm=gpreps"])
+    cfg = compose_config(["task=hockey_tracked", "algorithm=gpreps"])
     assert list(cfg.task.context_high) == [2.5, 1.5, 0.6] and cfg.task.tracking.enabled
     assert set(cfg.model.nodes) == {"strike", "slide", "collision"}
     t = instantiate(cfg.task)
@@ -481,12 +477,9 @@ def test_figure_changes_no_outcome(task):
     ],
 )
 def test_hockey_experiments_compose(experiment, task_name, algorithms, max_episodes, seeds):
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(YAML.parents[1]), version_base="1.3"):
-        cfg = compose("config", overrides=[f"experiment={experiment}"], return_hydra_config=True)
-        first = algorithms.split(",")[0]
-        run = compose("config", overrides=[f"experiment={experiment}", f"algorithm={first}"])
+    cfg = compose_config([f"experiment={experiment}"], return_hydra_config=True)
+    first = algorithms.split(",")[0]
+    run = compose_config([f"experiment={experiment}", f"algorithm={first}"])
     choices = cfg.hydra.runtime.choices
     assert choices.task == task_name
     assert cfg.trainer.max_episodes == max_episodes

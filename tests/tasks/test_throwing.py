@@ -6,6 +6,7 @@ import torch
 from gpreps.errors import ConfigError
 from gpreps.tasks.throwing import ThrowingTask, landing_x
 from gpreps.testing import check_task
+from tests.helpers import compose_config
 
 torch.set_num_threads(1)
 
@@ -180,31 +181,24 @@ def test_node_data_shapes(task, initial_throws):
 def test_gpreps_smoke_run_on_throwing(tmp_path):
     """GPREPS end to end on throwing at a toy scale: real throws, the three GP nodes fitted,
     predicted roll-outs scored, REPS updates, evaluation on the 5 x 5 grid."""
-    from pathlib import Path
-
-    from hydra import compose, initialize_config_dir
-
     from gpreps.config import build_trainer
 
-    conf = Path(__file__).resolve().parents[2] / "conf"
     small_gp = "{num_inducing: 15, approximation: fitc, iterations: 10}"
-    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
-        cfg = compose(
-            config_name="config",
-            overrides=[
-                "task=throwing",
-                "algorithm=gpreps",
-                "logger=none",
-                "trainer.progress=false",
-                "trainer.max_episodes=6",
-                "algorithm.initial_episodes=4",
-                "algorithm.source.num_samples=30",
-                "algorithm.source.num_trajectories=3",
-                f"model.nodes.dynamics.gp={small_gp}",
-                f"model.nodes.release.gp={small_gp}",
-                f"model.nodes.flight.gp={small_gp}",
-            ],
-        )
+    cfg = compose_config(
+        [
+            "task=throwing",
+            "algorithm=gpreps",
+            "logger=none",
+            "trainer.progress=false",
+            "trainer.max_episodes=6",
+            "algorithm.initial_episodes=4",
+            "algorithm.source.num_samples=30",
+            "algorithm.source.num_trajectories=3",
+            f"model.nodes.dynamics.gp={small_gp}",
+            f"model.nodes.release.gp={small_gp}",
+            f"model.nodes.flight.gp={small_gp}",
+        ]
+    )
     trainer = build_trainer(cfg, tmp_path / "run")
     before = trainer.policy.mean(trainer.task.eval_contexts()).clone()
     last = trainer.run()
@@ -329,7 +323,6 @@ def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
     import importlib.util
     from pathlib import Path
 
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
 
     from gpreps.config import build_trainer
@@ -349,8 +342,7 @@ def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
         f"model.nodes.release.gp={small_gp}",
         f"model.nodes.flight.gp={small_gp}",
     ]
-    with initialize_config_dir(config_dir=str(root / "conf"), version_base="1.3"):
-        cfg = compose(config_name="config", overrides=overrides)
+    cfg = compose_config(overrides)
     run = tmp_path / "run"
     build_trainer(cfg, run).run()
     (run / ".hydra").mkdir()
