@@ -1,15 +1,23 @@
-"""What several test modules share: the shipped config composed and the initial policy's
-episodes.
+"""What several test modules share: the shipped config composed, the initial policy's episodes,
+and gpreps-train run in the test process.
 
 - :func:`compose_config`: ``conf/config.yaml`` (:data:`gpreps.config.CONF_DIR`) composed with
   overrides, as gpreps-train composes it (no run directory, no job);
 - :func:`episodes` (real episodes one at a time, as the Trainer runs them) and :func:`rollouts`
   (one batch through ``task.simulate``): the task's initial policy on drawn contexts, all
-  randomness from one generator seeded with ``seed``.
+  randomness from one generator seeded with ``seed``;
+- :func:`train_in_process`: ``gpreps-train ARGS`` as :func:`gpreps.cli.train` runs it, in this
+  process, with what the process keeps of a run (Hydra's logging, the torch thread count, the
+  working directory, ``sys.argv``) restored after, for the tests of a command line's errors; the
+  tests of what only a real process shows (the console scripts, a sweep, kills) run it as one.
 """
 
 from __future__ import annotations
 
+import logging
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import torch
@@ -54,3 +62,38 @@ def rollouts(task, n: int, seed: int = 0, contexts=None, simulator_noise: bool =
     omegas = task.initial_policy().sample(contexts, g)
     outcome = task.simulate(contexts, omegas, g if simulator_noise else None)
     return contexts, omegas, outcome
+
+
+def train_in_process(capsys, *args: str, cwd: str | Path | None = None):
+    """``gpreps-train ARGS`` (:func:`gpreps.cli.train`) in this process, in ``cwd`` if given:
+    a :class:`subprocess.CompletedProcess` with its exit status (that of its ``SystemExit``, 0
+    if it returns) and what it printed (read through ``capsys``, which is emptied first)."""
+    from gpreps import cli
+
+    capsys.readouterr()
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    argv, old_cwd, threads = list(sys.argv), os.getcwd(), torch.get_num_threads()
+    sys.argv = ["gpreps-train", *args]
+    try:
+        if cwd is not None:
+            os.chdir(cwd)
+        cli.train()
+        code = 0
+    except SystemExit as e:  # as the interpreter ends on one
+        if e.code is None or isinstance(e.code, int):
+            code = e.code or 0
+        else:
+            print(e.code, file=sys.stderr)
+            code = 1
+    finally:
+        sys.argv = argv
+        os.chdir(old_cwd)
+        torch.set_num_threads(threads)
+        for h in root.handlers:  # the handlers Hydra's job logging made (cli.log, stdout)
+            if h not in handlers:
+                h.close()
+        root.handlers[:] = handlers
+        root.setLevel(level)
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(["gpreps-train", *args], code, out.out, out.err)

@@ -1,4 +1,7 @@
-"""The shell entry points, run as a user would (subprocesses)."""
+"""The shell entry points. gpreps-train runs as a user would start it (a subprocess) for the
+run the eval tests read and for one refused run (the real exit status); its other refusals of
+bad input run in this process (:func:`tests.helpers.train_in_process`: the same
+``gpreps.cli.train``, its exit status and stderr). gpreps-eval runs in this process."""
 
 import csv
 import subprocess
@@ -8,6 +11,7 @@ import pytest
 
 import gpreps.cli as cli
 from gpreps.cli import evaluate
+from tests.helpers import train_in_process
 
 TRAIN = [sys.executable, "-m", "gpreps.cli"]
 
@@ -82,11 +86,9 @@ def test_eval_rejects_wrong_columns(run_dir, tmp_path, capsys):
         ("model=nosuch", "conf/model/nosuch.yaml is not on the config search path"),
     ],
 )
-def test_bad_input_is_named_before_any_episode(tmp_path, override, message):
+def test_bad_input_is_named_before_any_episode(tmp_path, capsys, override, message):
     d = tmp_path / "run"
-    out = subprocess.run(
-        [*TRAIN, override, f"hydra.run.dir={d}"], capture_output=True, text=True, timeout=300
-    )
+    out = train_in_process(capsys, override, f"hydra.run.dir={d}")
     assert out.returncode != 0
     assert message in out.stderr
     assert "Traceback" not in out.stderr
@@ -106,7 +108,9 @@ def test_model_null_means_no_model(monkeypatch):
 
 def test_a_refused_new_run_leaves_nothing_behind(tmp_path):
     """A config error before the first episode: one line, exit 2, and no folder or log file
-    left in the working directory (Hydra makes the run folder before the job starts)."""
+    left in the working directory (Hydra makes the run folder before the job starts). A real
+    process: the exit status of ``python -m gpreps.cli`` itself, Hydra's log file closed with
+    it."""
     out = subprocess.run(
         [*TRAIN, "task=cannon", "seed=abc"],
         capture_output=True,
@@ -151,16 +155,10 @@ def test_the_hparams_table_holds_what_defines_the_run(run_dir):
         ("task=nonexistent", "Available options in 'task': cannon, hockey"),
     ],
 )
-def test_hydras_own_config_errors_are_one_line_and_exit_2(tmp_path, override, message):
+def test_hydras_own_config_errors_are_one_line_and_exit_2(tmp_path, capsys, override, message):
     """A misspelt key or an unknown option: one line (gpreps: error: ...), exit 2, nothing
     written, as for gpreps's own errors."""
-    out = subprocess.run(
-        [*TRAIN, "task=cannon", override],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        cwd=tmp_path,
-    )
+    out = train_in_process(capsys, "task=cannon", override, cwd=tmp_path)
     assert out.returncode == 2
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("gpreps: error: ") and message in lines[0]

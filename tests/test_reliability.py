@@ -1,4 +1,5 @@
-"""The run directory's guarantees and the one-line errors, through the shell entry points.
+"""The run directory's guarantees and the one-line errors, through the shell entry points
+(gpreps-train's runs and sweep as subprocesses, its refusals and gpreps-eval in this process).
 
 * a resume with settings that define another run is refused before anything is written;
 * a resume with safe changes (a larger budget, threads, progress, logger) goes on and is
@@ -19,6 +20,7 @@ from pathlib import Path
 import pytest
 
 from gpreps.cli import evaluate
+from tests.helpers import train_in_process
 
 TRAIN = [sys.executable, "-m", "gpreps.cli"]
 BASE = ["task=cannon", "algorithm=reps", "trainer.progress=false", "logger=none"]
@@ -54,9 +56,13 @@ def cannon_run(tmp_path_factory):
         ("algorithm.learner.epsilon=0.7", "algorithm.learner.epsilon (0.5 -> 0.7)"),
     ],
 )
-def test_a_resume_with_other_settings_is_refused_and_touches_nothing(cannon_run, change, named):
+def test_a_resume_with_other_settings_is_refused_and_touches_nothing(
+    cannon_run, capsys, change, named
+):
     before = digest(cannon_run)
-    out = run([*TRAIN, *BASE, "trainer.max_episodes=60", change, f"hydra.run.dir={cannon_run}"])
+    out = train_in_process(
+        capsys, *BASE, "trainer.max_episodes=60", change, f"hydra.run.dir={cannon_run}"
+    )
     assert out.returncode == 2
     assert "holds a run started with other settings" in out.stderr and named in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1 and "Traceback" not in out.stderr
@@ -132,9 +138,9 @@ def test_a_failed_job_fails_alone_and_the_sweep_reports_it(tmp_path):
         ("trainer.max_episodes=5", "exceeds the budget trainer.max_episodes=5"),
     ],
 )
-def test_config_errors_name_the_key_the_user_set(tmp_path, override, message):
+def test_config_errors_name_the_key_the_user_set(tmp_path, capsys, override, message):
     d = tmp_path / "run"
-    out = run([*TRAIN, *BASE, override, f"hydra.run.dir={d}"])
+    out = train_in_process(capsys, *BASE, override, f"hydra.run.dir={d}")
     assert out.returncode == 2
     assert message in out.stderr and "Traceback" not in out.stderr
     assert not (d / ".hydra").exists() and not (d / "episodes").exists()
