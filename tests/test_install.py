@@ -4,12 +4,14 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import shlex
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -30,9 +32,17 @@ TORCH_STEP = 2  # index of the torch install in DEFAULT_INSTALL
 
 
 # -- Makefile ---------------------------------------------------------------------------------
-def _make_n(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> list[str]:
-    """The commands `make -n install ARGS` prints in a copy of the Makefile with no .venv (so
-    the install rule runs), in an environment without the caller's make variables."""
+def _make_n(
+    tmp_path: Path,
+    *args: str,
+    env: dict[str, str] | None = None,
+    target: str = "install",
+    installed: bool = False,
+) -> list[str]:
+    """The commands `make -n TARGET ARGS` prints in a copy of the Makefile with no .venv (so
+    the install rule runs) or, ``installed``, with the stamps a finished `make install` leaves
+    (each newer than its prerequisites), in an environment without the caller's make
+    variables."""
     make = shutil.which("make")
     if make is None:
         pytest.skip("no make")
@@ -41,13 +51,20 @@ def _make_n(tmp_path: Path, *args: str, env: dict[str, str] | None = None) -> li
     shutil.copy(ROOT / "Makefile", work / "Makefile")
     for name in ("pyproject.toml", "constraints.txt"):  # the install rule's prerequisites
         (work / name).touch()
+    if installed:
+        (work / ".venv").mkdir(exist_ok=True)
+        now = time.time()
+        ages = {"pyproject.toml": 300, "constraints.txt": 300, ".venv/.torch": 200}
+        for name, age in {**ages, ".venv/.installed": 100}.items():  # seconds ago
+            (work / name).touch()
+            os.utime(work / name, (now - age, now - age))
     clean = {
         k: v
         for k, v in os.environ.items()
         if k not in {"MAKEFLAGS", "MFLAGS", "MAKELEVEL", "MAKEOVERRIDES", "TORCH_INDEX", "PYTHON"}
     }
     out = subprocess.run(
-        [make, "-n", "install", *args],
+        [make, "-n", target, *args],
         cwd=work,
         env={**clean, **(env or {})},
         capture_output=True,
@@ -173,10 +190,19 @@ def test_dockerfile_make_install_takes_the_cpu_index(tmp_path):
     assert cmds[TORCH_STEP + 1] == DEFAULT_INSTALL[TORCH_STEP + 1]
 
 
-def test_dockerfile_default_command_is_make_test():
+def test_dockerfile_default_command_runs_the_tests_without_installing(tmp_path):
+    """`docker run gpreps` (the image's CMD, in exec form) is a make target that, in the
+    finished image (the stamps `RUN make install` left), runs pytest in the .venv and installs
+    nothing (a container may have no network), as the README says."""
     text = (ROOT / "docker" / "Dockerfile").read_text()
     (cmd,) = re.findall(r"^CMD\s+(.*)$", text, re.M)
-    assert cmd.strip() == '["make", "test"]'
+    words = json.loads(cmd)
+    assert len(words) == 2 and words[0] == "make", words
+    cmds = _make_n(tmp_path, target=words[1], installed=True)
+    assert not [c for c in cmds if "pip" in c or "venv" in c.split()], cmds
+    assert [c for c in cmds if c.startswith(".venv/bin/python -m pytest")], cmds
+    readme = " ".join((ROOT / "README.md").read_text().split())
+    assert f"its default command is `{' '.join(words)}`" in readme
 
 
 def _fake_venv(tmp_path: Path, torch_version: str, cuda: str | None, packages: list[str]):
