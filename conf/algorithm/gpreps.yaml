@@ -15,5 +15,7 @@ source:
   device: cpu
 initial_episodes: 10
 model_updates: 1        # policy updates per draw: each further one re-samples the same fitted model
+                        # (k > 1: learner.max_entropy_loss 1/k keeps exploration shrinking per real
+                        # episode as with one; docs/results/fig3_throwing.md, "Step size")
 episodes_per_update: 1
 max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

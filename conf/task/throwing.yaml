@@ -50,7 +50,9 @@ demo_swing_amplitude: [0.0, 0.0, 0.2, 1.0]   # ankle, knee, hip, shoulder (rad):
 demo_windup: [0.2, 1.0]          # s
 demo_swing: [0.7, 1.5]           # s
 demo_release: 0.8                # s
-# exploration: the max change (rad) a weight's std makes to its joint's desired angle, per joint
-initial_weight_std: [0.005, 0.005, 0.02, 0.15]    # ankle, knee, hip, shoulder
-initial_release_std: 0.07        # s
+# exploration: the max change (rad) a weight's std makes to its joint's desired angle, per joint;
+# the ratios between joints put it where it moves the landing, its size sets how far each
+# KL-bounded update can move (docs/design/throwing.md, "Exploration")
+initial_weight_std: [0.015, 0.015, 0.06, 0.45]    # ankle, knee, hip, shoulder
+initial_release_std: 0.14        # s
 far_region: [13.0, 3.0]          # targets beyond it in x and y are reported apart (eval_error_far; the paper: errors grow there)

@@ -306,11 +306,11 @@ def test_the_fall_flags_and_metrics_of_the_initial_throw(task, initial_throws):
 
 def test_per_joint_initial_exploration(task):
     K = task.dmp.n_weights_per_dim
-    scale = task.omega_scale([0.005, 0.005, 0.02, 0.15], 0.07)
-    ref = task.omega_scale(1.0, 0.07)[:K]
-    torch.testing.assert_close(scale[:K], 0.005 * ref)
-    torch.testing.assert_close(scale[3 * K : 4 * K], 0.15 * ref)
-    assert float(scale[-1]) == 0.07
+    scale = task.omega_scale([0.015, 0.015, 0.06, 0.45], 0.14)
+    ref = task.omega_scale(1.0, 0.14)[:K]
+    torch.testing.assert_close(scale[:K], 0.015 * ref)
+    torch.testing.assert_close(scale[3 * K : 4 * K], 0.45 * ref)
+    assert float(scale[-1]) == 0.14
     std = task.initial_policy().Sigma.diagonal().sqrt()
     torch.testing.assert_close(std, scale)
     with pytest.raises(ConfigError, match="initial_weight_std"):
