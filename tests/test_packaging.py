@@ -73,7 +73,14 @@ def _imported_distributions(folder: Path) -> dict[str, set[str]]:
 
 #: modules of gpreps/ that belong to an extra (they import its packages lazily)
 EXTRA_MODULES = {
-    "hockey": {"gpreps/sim/hockey_scene.py", "gpreps/tasks/hockey.py", "gpreps/bench/hockey.py"},
+    "hockey": {
+        "gpreps/sim/hockey_scene.py",
+        "gpreps/tasks/hockey/__init__.py",
+        "gpreps/tasks/hockey/demo.py",
+        "gpreps/tasks/hockey/forward_model.py",
+        "gpreps/tasks/hockey/task.py",
+        "gpreps/bench/hockey.py",
+    },
 }
 
 

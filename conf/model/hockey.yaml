@@ -1,5 +1,5 @@
 # Forward-model graph of robot hockey (paper, "Robot Hockey with Simulated Environment"):
-# racket-puck contact, puck free dynamics, puck-puck contact (gpreps/tasks/hockey.py, node_data).
+# racket-puck contact, puck free dynamics, puck-puck contact (gpreps/tasks/hockey/forward_model.py, node_data).
 _target_: gpreps.models.graph.ForwardModelGraph
 nodes:
   strike:                        # omega (15) -> shooter (x, y, vx, vy, t) after strike_distance m

@@ -5,10 +5,10 @@ Run as::
     python -m gpreps.bench.hockey [--episodes 60] [--seed 0] [--set key=value ...] [--json]
 
 Builds the task from ``conf/task/hockey.yaml`` (``--set`` overrides a constant, e.g.
-``--set solver_iterations=20``), then times, one by one with ``Task.execute`` as the Trainer runs
-real episodes, ``--episodes`` learning-like episodes (contexts uniform in the box, omegas
-sampled from the initial policy) after ``--warmup`` untimed ones, and the policy mean on the
-evaluation grid. An episode is the whole ``execute``: DMP rollout, PyBullet (the full scene
+``--set scene.solver_iterations=20``), then times, one by one with ``Task.execute`` as the
+Trainer runs real episodes, ``--episodes`` learning-like episodes (contexts uniform in the box,
+omegas sampled from the initial policy) after ``--warmup`` untimed ones, and the policy mean on
+the evaluation grid. An episode is the whole ``execute``: DMP rollout, PyBullet (the full scene
 during the movement, the pucks' world after it) and the conversion to tensors. Reported: the
 median, mean, 90th percentile and maximum wall time and the mean CPU time per episode (ms),
 the simulated share of the episode's time steps (the simulation stops once both pucks rest),

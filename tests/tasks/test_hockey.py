@@ -1,5 +1,6 @@
-"""The robot-hockey task (gpreps/tasks/hockey.py): the contract, bad input, the demonstration
-and the initial policy, and the reward, error and hit on hand-made outcomes."""
+"""The robot-hockey task (gpreps/tasks/hockey/): the contract, bad input, the scene as a
+sub-config (and an old run's flat config), the demonstration and the initial policy, and the
+reward, error and hit on hand-made outcomes."""
 
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ pytest.importorskip("pybullet")
 pytest.importorskip("pytorch_kinematics")
 
 from gpreps.errors import ConfigError, NonFiniteError, ShapeError  # noqa: E402
+from gpreps.sim.hockey_scene import HockeyScene  # noqa: E402
 from gpreps.tasks.hockey import HockeyTask, hermite_upsample, quintic_profile  # noqa: E402
 from gpreps.testing import check_task  # noqa: E402
 from tests.helpers import compose_config, rollouts  # noqa: E402
@@ -24,6 +26,10 @@ pytestmark = pytest.mark.pybullet
 torch.set_num_threads(1)
 YAML = Path(__file__).resolve().parents[2] / "conf" / "task" / "hockey.yaml"
 MODEL_YAML = Path(__file__).resolve().parents[2] / "conf" / "model" / "hockey.yaml"
+#: the task node of a run's .hydra/config.yaml from before the scene: node
+OLD_RUN_CONFIG = (
+    Path(__file__).resolve().parents[1] / "data" / "hockey_run_config_before_scene_node.yaml"
+)
 
 
 def gp_graph():
@@ -60,18 +66,65 @@ def test_task_contract_with_the_gp_graph(task):
 
 
 def test_yaml_holds_every_constant_with_the_code_defaults():
+    """The task's arguments at the top level, the scene's in its scene: node (all but q_start,
+    which the task sets), each with the code's default."""
     yaml = pytest.importorskip("yaml")
     cfg = yaml.safe_load(YAML.read_text())
     assert cfg.pop("_target_") == "gpreps.tasks.hockey.HockeyTask"
-    params = dict(inspect.signature(HockeyTask.__init__).parameters)
-    params.pop("self")
-    assert set(cfg) == set(params)
+    scene = cfg.pop("scene")
+    assert scene.pop("_target_") == "gpreps.sim.hockey_scene.HockeyScene"
 
     def plain(v):  # tuples (nested too) as the YAML's lists
         return [plain(x) for x in v] if isinstance(v, tuple) else v
 
-    for name, value in cfg.items():
-        assert plain(params[name].default) == value, name
+    for cls, node, not_there in (
+        (HockeyTask, cfg, {"scene", "flat_scene"}),
+        (HockeyScene, scene, {"q_start"}),
+    ):
+        params = dict(inspect.signature(cls.__init__).parameters)
+        params.pop("self")
+        assert set(node) == set(params) - not_there, cls
+        for name, value in node.items():
+            assert plain(params[name].default) == value, (cls, name)
+
+
+def test_an_old_run_config_with_the_scene_at_the_task_level_builds_the_same_task(task, tmp_path):
+    """A run directory made before the scene: node (its .hydra/config.yaml has the scene's
+    constants, control_dt and substeps at the task level) still loads for gpreps-eval: the
+    constants are read as the scene's, with a FutureWarning saying where they go now."""
+    from gpreps.config import load_run_task
+
+    (tmp_path / ".hydra").mkdir()
+    (tmp_path / ".hydra" / "config.yaml").write_text(OLD_RUN_CONFIG.read_text())
+    with pytest.warns(FutureWarning, match="deprecated: give them under scene:"):
+        old = load_run_task(tmp_path)
+    try:
+        names = set(inspect.signature(HockeyScene.__init__).parameters) - {"self", "robot_urdf"}
+        for name in [*sorted(names), "urdf_path", "urdf_text"]:
+            assert getattr(old.scene, name) == getattr(task.scene, name), name
+        assert (old.control_dt, old.substeps, old.steps) == (
+            task.control_dt,
+            task.substeps,
+            task.steps,
+        )
+        torch.testing.assert_close(old.demo_q, task.demo_q, rtol=0, atol=0)
+        torch.testing.assert_close(old.initial_omega(), task.initial_omega(), rtol=0, atol=0)
+        c = C([2.0, 1.0, 0.5])
+        w = task.initial_omega()[None]
+        torch.testing.assert_close(old.simulate(c, w), task.simulate(c, w), rtol=0, atol=0)
+    finally:
+        old.scene.close()
+
+
+def test_the_scene_node_and_flat_scene_constants_are_refused_together_or_unknown():
+    with pytest.raises(ConfigError, match=r"both given; give them under scene: only"):
+        HockeyTask(scene=HockeyScene(), puck_radius=0.05)
+    with pytest.raises(ConfigError, match=r"no arguments \['demo_sped'\]"):
+        HockeyTask(demo_sped=1.0)
+    with pytest.raises(ConfigError, match="scene must be a HockeyScene, not a dict"):
+        HockeyTask(scene={"puck_radius": 0.05})
+    with pytest.warns(FutureWarning), pytest.raises(ConfigError, match="substeps=0 must be >= 1"):
+        HockeyTask(substeps=0)
 
 
 def test_context_outside_the_box_is_refused_before_anything_runs(task):
@@ -98,9 +151,13 @@ def test_pybullet_and_pytorch_kinematics_load_only_with_the_task():
 
 
 def test_missing_urdf_is_a_one_line_config_error_naming_the_file(tmp_path):
+    from gpreps.config import build_component
+
     missing = tmp_path / "model.urdf"
+    cfg = compose_config(["task=hockey", f"task.scene.robot_urdf={missing}"])
     with pytest.raises(ConfigError) as e:
-        HockeyTask(robot_urdf=str(missing))
+        build_component(cfg.task, "task")
+    assert str(e.value).startswith("task: robot_urdf:")
     assert str(missing) in str(e.value) and "\n" not in str(e.value)
 
 
@@ -270,7 +327,7 @@ def test_helpers():
 # -- the forward models ---------------------------------------------------------------------
 def test_node_data_against_the_recorded_states(task, episodes):
     ctx, omegas, out = episodes
-    N, m = ctx.shape[0], task.model_stride
+    N, m = ctx.shape[0], task.forward_model.model_stride
     # strike: omega -> the recorded state at the first sample >= 20 cm from the start, its time
     X, Y = task.node_data("strike", ctx, omegas, out)
     assert X.shape[1] == 15 and Y.shape[1] == 5 and X.shape[0] == Y.shape[0] >= N - 2
@@ -378,10 +435,11 @@ def test_tracked_collision_data_match_the_true_contact_with_the_margin():
         ctx = t.eval_contexts()
         out = t.simulate(ctx, t.initial_policy().mean(ctx), torch.Generator().manual_seed(0))
         true = {**out, "shooter": out["shooter_true"], "target": out["target_true"]}
-        ref = t.collision_events(true)
-        got = t.collision_events(out)
-        t.contact_margin_steps = 0
-        blurred = t.collision_events(out)
+        model = t.forward_model
+        ref = model.collision_events(true)
+        got = model.collision_events(out)
+        model.contact_margin_steps = 0
+        blurred = model.collision_events(out)
         hit = ref["hit"] & got["hit"] & blurred["hit"]
         assert int(hit.sum()) >= 5
         for name in ("X", "Y"):
