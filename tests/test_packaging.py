@@ -78,6 +78,7 @@ EXTRA_MODULES = {
         "gpreps/tasks/hockey/__init__.py",
         "gpreps/tasks/hockey/demo.py",
         "gpreps/tasks/hockey/forward_model.py",
+        "gpreps/tasks/hockey/legacy.py",
         "gpreps/tasks/hockey/task.py",
         "gpreps/bench/hockey.py",
     },

@@ -7,7 +7,9 @@ One module a job:
 - :mod:`gpreps.tasks.hockey.demo`: the demonstrated hit (a racket path made joint-space by
   inverse kinematics) that the DMP imitates;
 - :mod:`gpreps.tasks.hockey.forward_model`: GPREPS's decomposed forward model (the ``strike``,
-  ``slide`` and ``collision`` nodes' training data and the rollout that chains them).
+  ``slide`` and ``collision`` nodes' training data and the rollout that chains them);
+- :mod:`gpreps.tasks.hockey.legacy`: the saved configs of runs from before the ``scene:`` node
+  (the scene's constants at the task level), still accepted, with a FutureWarning.
 
 The PyBullet scene itself is :class:`gpreps.sim.hockey_scene.HockeyScene`, built from the
 YAML's ``scene:`` node and handed to the task. ``gpreps.tasks.hockey.HockeyTask`` is the

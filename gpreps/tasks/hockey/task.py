@@ -61,7 +61,6 @@ when the task is built, not with ``gpreps``.
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Mapping, Sequence
 from types import MappingProxyType
 
@@ -74,8 +73,9 @@ from gpreps.sim.hockey_scene import HockeyScene
 from gpreps.tasks.base import ModelBasedTask, Outcome
 from gpreps.tasks.hockey.demo import Demonstration
 from gpreps.tasks.hockey.forward_model import HockeyForwardModel, first_contact, state_after_travel
+from gpreps.tasks.hockey.legacy import scene_from_flat
 
-__all__ = ["CONTEXT_SHAPES", "FLAT_SCENE_KEYS", "HockeyTask", "hermite_upsample", "scene_from_flat"]
+__all__ = ["CONTEXT_SHAPES", "HockeyTask", "hermite_upsample"]
 
 #: the tracking option's defaults (off): conf/task/hockey.yaml
 _TRACKING = MappingProxyType(
@@ -102,75 +102,28 @@ CONTEXT_SHAPES = ("box", "disc")
 """The training context distributions of hockey (``context_shape``)."""
 
 
-#: the scene's constants as a run's config held them at the task level before the ``scene:``
-#: node (runs made up to commit 3221322): HockeyScene's arguments, but ``control_dt`` and
-#: ``substeps`` for its ``time_step`` and ``record_every``
-FLAT_SCENE_KEYS = (
-    "robot_urdf",
-    "flange_link",
-    "racket_offset",
-    "racket_size",
-    "racket_mass",
-    "racket_friction",
-    "racket_restitution",
-    "puck_radius",
-    "puck_height",
-    "puck_mass",
-    "puck_friction",
-    "puck_contact_friction",
-    "puck_restitution",
-    "puck_angular_damping",
-    "puck_tilt_inertia",
-    "floor_restitution",
-    "shooter_start",
-    "gravity",
-    "control_dt",
-    "substeps",
-    "solver_iterations",
-    "position_gain",
-    "velocity_gain",
-    "joint_margin",
-    "rest_speed",
-    "settle_steps",
-    "handoff_clearance",
-)
-
-
-def scene_from_flat(flat: Mapping, scene: HockeyScene | None = None) -> HockeyScene:
-    """The scene of a config from before the ``scene:`` node (its keys :data:`FLAT_SCENE_KEYS`
-    at the task level), as that config built it (``time_step = control_dt / substeps``,
-    ``record_every = substeps``); a FutureWarning says where the keys go now. ConfigError for
-    other keys, or where ``scene`` is given too."""
-    unknown = sorted(set(flat) - set(FLAT_SCENE_KEYS))
+def tracking_options(tracking: Mapping | None) -> dict:
+    """The ``tracking`` option with the defaults filled in (:data:`_TRACKING`), checked where
+    enabled; ConfigError for unknown keys or bad values."""
+    tr = dict(_TRACKING)
+    unknown = set(tracking or {}) - set(tr)
     if unknown:
+        raise ConfigError(f"tracking has unknown keys {sorted(unknown)}; known: {sorted(tr)}")
+    tr.update(dict(tracking or {}))
+    out = {
+        "enabled": bool(tr["enabled"]),
+        "rate": float(tr["rate"]),
+        "noise": float(tr["noise"]),
+        "cutoff": float(tr["cutoff"]),
+        "order": int(tr["order"]),
+    }
+    if out["enabled"] and not (
+        out["rate"] > 0 and out["noise"] >= 0 and 0 < out["cutoff"] < out["rate"] / 2
+    ):
         raise ConfigError(
-            f"HockeyTask has no arguments {unknown} (the scene's constants go under scene:, "
-            "conf/task/hockey.yaml)"
+            f"tracking={out}: rate > 0, noise >= 0 and 0 < cutoff < rate / 2 must hold"
         )
-    if scene is not None:
-        raise ConfigError(
-            f"scene and the scene's constants {sorted(flat)} at the task level were both given; "
-            "give them under scene: only"
-        )
-    keys = sorted(flat)
-    shown = ", ".join(keys[:4]) + (f" and {len(keys) - 4} more" if len(keys) > 4 else "")
-    warnings.warn(
-        f"task: the scene's constants at the task level ({shown}) are the config of a run from "
-        "before the scene: node, read as scene: {_target_: gpreps.sim.hockey_scene.HockeyScene, "
-        "...} with time_step = control_dt / substeps and record_every = substeps; deprecated: "
-        "give them under scene: as conf/task/hockey.yaml does",
-        FutureWarning,
-        stacklevel=3,
-    )
-    kw = {k: v for k, v in flat.items() if k not in ("control_dt", "substeps")}
-    control_dt, substeps = flat.get("control_dt", 0.01), flat.get("substeps", 2)
-    if int(substeps) < 1:
-        raise ConfigError(f"substeps={substeps!r} must be >= 1")
-    if not (float(control_dt) > 0 and math.isfinite(float(control_dt))):
-        raise ConfigError(f"control_dt={control_dt!r} must be a finite number > 0")
-    return HockeyScene(
-        **kw, time_step=float(control_dt) / int(substeps), record_every=int(substeps)
-    )
+    return out
 
 
 class HockeyTask(ModelBasedTask):
@@ -179,8 +132,8 @@ class HockeyTask(ModelBasedTask):
 
     ``scene``: the PyBullet scene (a fresh one, not yet connected: the task sets its
     ``q_start``); default ``HockeyScene()``. The scene's constants given at the task level
-    instead (an old run's saved config, :data:`FLAT_SCENE_KEYS`) are translated with a
-    FutureWarning (:func:`scene_from_flat`)."""
+    instead (an old run's saved config, :data:`gpreps.tasks.hockey.legacy.FLAT_SCENE_KEYS`) are
+    translated with a FutureWarning (:func:`~gpreps.tasks.hockey.legacy.scene_from_flat`)."""
 
     batch_execution = True
     model_nodes = HockeyForwardModel.nodes
@@ -341,26 +294,9 @@ class HockeyTask(ModelBasedTask):
             strike_min_speed=strike_min_speed,
             contact_margin=contact_margin,
         )
-        tr = dict(_TRACKING)
-        unknown = set(tracking or {}) - set(tr)
-        if unknown:
-            raise ConfigError(f"tracking has unknown keys {sorted(unknown)}; known: {sorted(tr)}")
-        tr.update(dict(tracking or {}))
-        self.tracking = {
-            "enabled": bool(tr["enabled"]),
-            "rate": float(tr["rate"]),
-            "noise": float(tr["noise"]),
-            "cutoff": float(tr["cutoff"]),
-            "order": int(tr["order"]),
-        }
-        if self.tracking["enabled"]:
-            t = self.tracking
-            if not (t["rate"] > 0 and t["noise"] >= 0 and 0 < t["cutoff"] < t["rate"] / 2):
-                raise ConfigError(
-                    f"tracking={t}: rate > 0, noise >= 0 and 0 < cutoff < rate / 2 must hold"
-                )
-            if t["noise"] > 0:
-                self.batch_execution = False  # noisy: each episode draws its own noise
+        self.tracking = tracking_options(tracking)
+        if self.tracking["enabled"] and self.tracking["noise"] > 0:
+            self.batch_execution = False  # noisy: each episode draws its own noise
 
     # -- sizes -------------------------------------------------------------------------
     @property
