@@ -2,11 +2,12 @@
 
 Three nodes: ``strike`` (omega -> the shooter's state after ``strike_distance`` m and its time),
 ``slide`` (a puck's free motion over ``model_stride`` control steps, both pucks) and
-``collision`` (the first puck-puck contact in its contact frame). :meth:`HockeyForwardModel.
-node_data` cuts recorded episodes into each node's training data; :meth:`HockeyForwardModel.
-rollout` chains the fitted nodes into predicted plays on the recording grid. The outcome
-depends on the context (the target starts at (b_x, b_y)). :class:`~gpreps.tasks.hockey.
-HockeyTask` hands its ``node_data`` and ``rollout`` to one of these.
+``collision`` (the first puck-puck contact in its contact frame).
+:meth:`HockeyForwardModel.node_data` cuts recorded episodes into each node's training data;
+:meth:`HockeyForwardModel.rollout` chains the fitted nodes into predicted plays on the
+recording grid. The outcome depends on the context (the target starts at (b_x, b_y)).
+:class:`~gpreps.tasks.hockey.HockeyTask` hands its ``node_data`` and ``rollout`` to one of
+these (``task.forward_model``).
 """
 
 from __future__ import annotations

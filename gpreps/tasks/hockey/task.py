@@ -40,8 +40,9 @@ the recorded samples, at least ``2 puck_radius``) with ``d = ||p_target(T) - p_t
 pucks recorded every ``control_dt``.
 
 Forward models (GPREPS, ``conf/model/hockey.yaml``): :meth:`HockeyTask.node_data` and
-:meth:`HockeyTask.rollout` are those of :class:`~gpreps.tasks.hockey.forward_model.
-HockeyForwardModel` (nodes ``strike``, ``slide``, ``collision``).
+:meth:`HockeyTask.rollout` are those of
+:class:`~gpreps.tasks.hockey.forward_model.HockeyForwardModel` (nodes ``strike``, ``slide``,
+``collision``).
 
 Tracking (``tracking`` in the YAML, ``conf/task/hockey_tracked.yaml``;
 :mod:`gpreps.sim.tracking`): the recorded ``shooter``/``target`` are what a 30 Hz camera sees,
