@@ -6,10 +6,13 @@
 or subclass :class:`TaskTestCase` (pytest collects it) and set ``make_task`` (and, for a
 ModelBasedTask, ``make_graph``). ``check_task`` runs ``check_model`` on a ModelBasedTask (with
 ``graph=`` or :func:`default_graph`); ``check_node`` checks a forward-model node type. The rules
-are in :mod:`gpreps.testing.checks`.
+are in :mod:`gpreps.testing.checks`; both return a :class:`ContractReport` of what was checked
+(what could not be decided is also a :class:`ContractNotChecked` warning).
 """
 
 from gpreps.testing.checks import (
+    ContractNotChecked,
+    ContractReport,
     TaskTestCase,
     check_model,
     check_node,
@@ -19,6 +22,8 @@ from gpreps.testing.checks import (
 )
 
 __all__ = [
+    "ContractNotChecked",
+    "ContractReport",
     "TaskTestCase",
     "check_model",
     "check_node",

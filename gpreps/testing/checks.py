@@ -1,10 +1,30 @@
 """Contract checks for tasks, forward-model nodes and graphs, and upper-level policies.
 
-Each check raises AssertionError whose message starts with the rule that is broken (the bugs
-below all trained silently to a much worse policy before these checks existed). Exceptions the
-task raises inside a check are reported the same way, naming the call.
+Each check raises AssertionError whose message names the promise that is broken and the
+method that broke it (the bugs below all trained silently to a much worse policy, or failed
+episodes without a reason, before these checks existed). Exceptions the task raises inside a
+check are reported the same way, naming the call. ``check_task`` and ``check_model`` return a
+:class:`ContractReport`, ``{promise: "ok" | "not checked: why" | "warning: what"}``; what a
+check cannot decide for a task is said there and as a :class:`ContractNotChecked` warning,
+never passed silently.
 
-The contract :func:`check_task` checks, without knowing the task:
+The contract (:class:`~gpreps.tasks.base.Task`, :class:`~gpreps.tasks.base.ModelBasedTask`)
+that :func:`check_task` checks, without knowing the task:
+
+Every call of a task's method
+    leaves its arguments as they were (*Inputs untouched*: compared with copies taken before)
+    and no global RNG (``torch``'s, ``numpy``'s, ``random``'s) moved (*Randomness*).
+Contexts
+    ``sample_contexts`` gives float64 ``(n, C)`` inside the box and repeats for the same
+    generator seed; ``eval_contexts`` (E >= 1) and every ``eval_sets`` entry are float64
+    ``(n, C)`` inside the box and the same at a second call.
+Shapes, dtypes
+    ``simulate`` of float64 CPU inputs returns float64 CPU floating-point fields, the same
+    fields and trailing shapes for other inputs (a batch spanning the box).
+Finite
+    The outcome, its reward and its error are finite at every corner of the context box (16
+    drawn at random beyond C = 4), its centre and ``batch`` uniform points, with the initial
+    policy's mean omegas.
 
 Randomness
     All of ``simulate``'s and ``execute``'s randomness comes from the ``generator`` argument:
@@ -27,15 +47,18 @@ Batched == per item
     The same omegas and generator give the same outcome under other contexts (REPS + extra
     context re-scores one real outcome for many contexts).
 Scoring
-    ``reward``/``error``/``flags``/``metrics`` accept any leading shape, no batch dimension
-    included: ``(B,)``, ``(2, B/2)`` and one unbatched item score the same; an episode built from
-    an outcome survives the store's serialisation.
+    ``reward``/``error``/``flags``/``metrics``/``reward_terms`` accept any leading shape, no
+    batch dimension included: ``(B,)``, ``(2, B/2)`` and one unbatched item score the same;
+    an episode built from an outcome survives the store's serialisation.
 Model-based (:class:`~gpreps.tasks.base.ModelBasedTask`)
     ``model_nodes`` names at least one node, once each; ``node_data(name, ...)`` gives every
     node ``X (n, d)``, ``Y (n, D)`` with ``n >= 1`` and the same ``d``, ``D`` from one episode as
-    from several; and :func:`check_model` (run by ``check_task`` with the given graph, or a
-    small least-squares graph) holds. A plain :class:`~gpreps.tasks.base.Task` that defines
-    ``node_data``/``rollout``/``model_nodes`` is refused (GPREPS needs a ModelBasedTask).
+    from several, and the rows of N episodes are those of each episode alone, concatenated in
+    episode order (other rows fail; the same distinct rows in another order or number, as a
+    placeholder row standing for "no data", are a warning); and :func:`check_model` (run by
+    ``check_task`` with the given graph, or a small least-squares graph) holds. A plain
+    :class:`~gpreps.tasks.base.Task` that defines ``node_data``/``rollout``/``model_nodes`` is
+    refused (GPREPS needs a ModelBasedTask).
 
 :func:`check_model` (the rollout through a graph fitted on the task's own ``node_data``):
 ``rollout`` returns fields ``(M, L, ...)`` (the trailing shape of ``simulate``'s) that
@@ -46,12 +69,30 @@ predictive mean (a deterministic graph), the ``L`` trajectories of a sample agre
 the ``(context, omega)`` samples permutes the outcome the same way (and, with
 ``outcome_depends_on_context = False``, the outcome does not change with the contexts).
 
+The replay (``node_data`` and ``rollout`` together, which covers whole families of mistakes:
+rows of X and Y paired wrongly, a node fed another node's inputs or answer): every node is
+replaced by one that memorises its ``node_data`` rows and answers a query with the recorded
+``Y`` of the nearest recorded ``X``, noise off; rolling out the recorded episodes' own contexts
+and omegas must then give back their recorded outcome fields (where every query found its
+recorded row) and their rewards and errors, in float64 and in float32 (where the fields, the
+reward ``(M, L)`` and its dtype must be float32 too). It cannot decide, and says so, for a
+rollout with randomness of its own (start states drawn in the rollout) and for one whose
+queries miss the recorded rows while the reward differs (a rollout that approximates the
+simulator beyond its nodes, as hockey's geometric contact does).
+
+Not checked: devices (a CUDA rollout), and finiteness for omegas other than the initial
+policy's mean.
+
 :func:`check_node`: a node fitted on ``X (n, d)``, ``Y (n, D)`` predicts ``mean``, ``var``
 ``(B..., D)`` (var >= 0) over any leading shape and samples ``(B..., D)``.
 """
 
 from __future__ import annotations
 
+import itertools
+import random
+import sys
+import warnings
 from collections.abc import Callable, Mapping
 
 import torch
@@ -78,6 +119,74 @@ def _call(what: str, fn: Callable, *args, **kwargs):
         raise
     except Exception as e:
         raise AssertionError(f"{what} raised {type(e).__name__}: {e}") from e
+
+
+def _global_rng() -> dict:
+    """The state of every global RNG a task could draw from (torch's, numpy's, ``random``'s)."""
+    state = {"torch.random": torch.random.get_rng_state(), "random": random.getstate()}
+    np = sys.modules.get("numpy")
+    if np is not None:
+        state["numpy.random"] = np.random.get_state()
+    return state
+
+
+def _rng_moved(before: dict, after: dict) -> list[str]:
+    moved = []
+    for name, a in before.items():
+        b = after[name]
+        if name == "torch.random":
+            same = torch.equal(a, b)
+        elif name == "numpy.random":
+            same = a[0] == b[0] and (a[1] == b[1]).all() and a[2:] == b[2:]
+        else:
+            same = a == b
+        if not same:
+            moved.append(name)
+    return moved
+
+
+def _snapshot(args) -> list:
+    """Copies of the tensors in ``args`` (in dicts too), to compare after a call."""
+    out = []
+    for i, a in enumerate(args):
+        if torch.is_tensor(a):
+            out.append((f"argument {i + 1}", a, a.detach().clone()))
+        elif isinstance(a, Mapping):
+            for k, v in a.items():
+                if torch.is_tensor(v):
+                    out.append((f"argument {i + 1}[{k!r}]", v, v.detach().clone()))
+    return out
+
+
+def _unchanged(now: torch.Tensor, before: torch.Tensor) -> bool:
+    if now.shape != before.shape:
+        return False
+    if now.is_floating_point():
+        return bool(((now == before) | (now.isnan() & before.isnan())).all())
+    return torch.equal(now, before)
+
+
+def _task_call(what: str, fn: Callable, *args):
+    """``fn(*args)`` for a method of the task: as :func:`_call`, and then its arguments must be
+    as they were (*Inputs untouched*) and no global RNG may have moved (*Randomness*)."""
+    copies = _snapshot(args)
+    rng = _global_rng()
+    res = _call(what, fn, *args)
+    for name, now, before in copies:
+        if not _unchanged(now, before):
+            raise AssertionError(
+                f"Inputs untouched: {what} modified its {name} in place (the Trainer stores the "
+                "contexts and omegas it ran, REPS + extra context scores views of stored "
+                "outcomes): work on a copy (x = x.clone(), or out-of-place operations)"
+            )
+    moved = _rng_moved(rng, _global_rng())
+    if moved:
+        raise AssertionError(
+            f"Randomness: {what} drew from the global RNG ({', '.join(moved)}): seeded {what} "
+            "must repeat, so all randomness must come from the generator argument (a resumed "
+            "run repeats an uninterrupted one)"
+        )
+    return res
 
 
 def _rtol(*ts: torch.Tensor) -> float:
@@ -174,7 +283,107 @@ def check_policy(policy, context_dim: int, omega_dim: int, batch: tuple = (3, 4)
 
 
 # -- tasks ----------------------------------------------------------------------------------
-def check_task(task, batch: int = 4, seed: int = 0, graph=None, samples: int = 32) -> None:
+class ContractReport(dict):
+    """What :func:`check_task` / :func:`check_model` checked: ``{promise: "ok"}``, or
+    ``"not checked: <why>"`` where a check could not decide, or ``"warning: <what>"`` where a
+    task keeps the letter of a promise but not all of it (both are also
+    :class:`ContractNotChecked` warnings); a broken promise raises AssertionError instead."""
+
+    @property
+    def not_checked(self) -> dict[str, str]:
+        return {k: v for k, v in self.items() if v != "ok"}
+
+    def skip(self, promise: str, why: str) -> None:
+        self[promise] = f"not checked: {why}"
+        warnings.warn(f"{promise}: not checked: {why}", ContractNotChecked, stacklevel=3)
+
+    def warn(self, promise: str, what: str) -> None:
+        self[promise] = f"warning: {what}"
+        warnings.warn(f"{promise}: {what}", ContractNotChecked, stacklevel=3)
+
+
+class ContractNotChecked(UserWarning):
+    """A promise of the task contract that a check could not decide for this task."""
+
+
+def _box_points(task, n_random: int, seed: int) -> torch.Tensor:
+    """Contexts spanning the box: its corners (all of them up to 16, else 16 drawn at random),
+    its centre and ``n_random`` uniform points, float64 ``(n, C)``."""
+    lo, hi = task.context_low, task.context_high
+    C = task.context_dim
+    if C == 0:
+        return torch.zeros(1, 0, dtype=torch.float64)
+    if C <= 4:
+        bits = torch.tensor(list(itertools.product([0.0, 1.0], repeat=C)), dtype=torch.float64)
+    else:
+        bits = torch.randint(0, 2, (16, C), generator=_gen(seed), dtype=torch.float64)
+    u = torch.rand(n_random, C, generator=_gen(seed + 1), dtype=torch.float64)
+    unit = torch.cat([bits, torch.full((1, C), 0.5, dtype=torch.float64), u])
+    return lo + unit * (hi - lo)
+
+
+def _check_contexts(task, what: str, c, n: int | None = None) -> None:
+    """*Contexts*: float64 ``(n, C)`` inside the box."""
+    C = task.context_dim
+    if not torch.is_tensor(c) or c.ndim != 2 or c.shape[1] != C or (n is not None and len(c) != n):
+        shape = tuple(c.shape) if torch.is_tensor(c) else type(c).__name__
+        want = f"({n if n is not None else 'n'}, {C})"
+        raise AssertionError(f"Contexts: {what} gave {shape}, expected {want}")
+    if c.dtype != torch.float64:
+        raise AssertionError(f"Contexts: {what} gave {c.dtype}, expected torch.float64")
+    if C and len(c):
+        tol = 1e-12 * (1.0 + float(torch.cat([task.context_low, task.context_high]).abs().max()))
+        inside = (c >= task.context_low - tol) & (c <= task.context_high + tol)
+        if not bool(inside.all()):
+            i = int(torch.nonzero(~inside.all(-1))[0])
+            raise AssertionError(
+                f"Contexts: {what} left the context box: row {i} is {c[i].tolist()}, the box "
+                f"{task.context_low.tolist()} .. {task.context_high.tolist()}"
+            )
+
+
+def _check_outcome_dtypes(what: str, out: Mapping, dtype: torch.dtype) -> None:
+    """*Shapes, dtypes*: every floating-point field in ``dtype``, on the CPU for float64."""
+    for k, v in out.items():
+        if v.is_floating_point() and v.dtype != dtype:
+            raise AssertionError(
+                f"Shapes, dtypes: {what} got {dtype} inputs but returned field {k!r} as "
+                f"{v.dtype}: compute in the inputs' dtype"
+            )
+        if dtype == torch.float64 and v.device.type != "cpu":
+            raise AssertionError(
+                f"Shapes, dtypes: {what} must return CPU tensors; field {k!r} is on {v.device}"
+            )
+
+
+def _check_finite(task, what: str, out: Mapping, contexts: torch.Tensor) -> None:
+    """*Finite*: the outcome, its reward and its error at every one of ``contexts``."""
+    for k, v in out.items():
+        if v.is_floating_point() or v.is_complex():
+            bad = ~torch.isfinite(v).reshape(len(v), -1).all(-1)
+            if bool(bad.any()):
+                i = int(torch.nonzero(bad)[0])
+                raise AssertionError(
+                    f"Finite: {what}'s outcome field {k!r} is non-finite for {int(bad.sum())} of "
+                    f"{len(v)} contexts spanning the box (corners, centre, random points), e.g. "
+                    f"context {contexts[i].tolist()}: the outcome must be finite over the whole "
+                    "box (the Trainer stores a non-finite episode as failed, never learned from)"
+                )
+    for name in ("reward", "error"):
+        r = _task_call(f"{name} of {what}'s outcome", getattr(task, name), out, contexts)
+        bad = ~torch.isfinite(r)
+        if bool(bad.any()):
+            i = int(torch.nonzero(bad.reshape(-1))[0])
+            raise AssertionError(
+                f"Finite: {name} of {what}'s outcome is {float(r.reshape(-1)[i])!r} at context "
+                f"{contexts[i].tolist()} ({int(bad.sum())} of {r.numel()} contexts spanning the "
+                f"box): {name} must be finite over the whole box"
+            )
+
+
+def check_task(
+    task, batch: int = 4, seed: int = 0, graph=None, samples: int = 32
+) -> ContractReport:
     """Check a Task against its contract (see the module docstring for the rules).
 
     Args:
@@ -186,23 +395,46 @@ def check_task(task, batch: int = 4, seed: int = 0, graph=None, samples: int = 3
             "this task is meant for GPREPS" and is refused.
         samples: draws per item for a noisy task's batched == per-item comparison (``batch *
             samples`` calls of ``execute``).
+
+    Returns:
+        a :class:`ContractReport`, ``{promise: "ok" | "not checked: why"}``; a broken promise
+        raises AssertionError naming it and the method.
     """
     if batch < 2 or batch % 2:
         raise ValueError(f"check_task: batch={batch} must be even and >= 2")
     if samples < 2:
         raise ValueError(f"check_task: samples={samples} must be >= 2")
+    report = ContractReport()
     C, W = task.context_dim, task.omega_dim
     if len(task.context_names) != C:
         raise AssertionError("context_names must name every context dimension")
-    ctx = _call("sample_contexts", task.sample_contexts, batch, _gen(seed))
+    ctx = _task_call("sample_contexts", task.sample_contexts, batch, _gen(seed))
     if tuple(ctx.shape) != (batch, C):
         raise AssertionError(f"sample_contexts gave {tuple(ctx.shape)}, expected {(batch, C)}")
-    inside = (ctx >= task.context_low - 1e-12) & (ctx <= task.context_high + 1e-12)
-    if not bool(inside.all()):
-        raise AssertionError("sample_contexts left the context box")
-    ev = _call("eval_contexts", task.eval_contexts)
+    _check_contexts(task, "sample_contexts", ctx, batch)
+    again = _task_call("sample_contexts", task.sample_contexts, batch, _gen(seed))
+    d = _diff(again, ctx)
+    if d is not None:
+        raise AssertionError(
+            "Randomness: seeded sample_contexts must repeat: all randomness must come from the "
+            f"generator argument ({d})"
+        )
+    ev = _task_call("eval_contexts", task.eval_contexts)
     if ev.ndim != 2 or ev.shape[1] != C:
         raise AssertionError(f"eval_contexts gave {tuple(ev.shape)}, expected (E, {C})")
+    _check_contexts(task, "eval_contexts", ev)
+    if len(ev) < 1:
+        raise AssertionError("Contexts: eval_contexts gave no context (E >= 1)")
+    d = _diff(_task_call("eval_contexts", task.eval_contexts), ev)
+    if d is not None:
+        raise AssertionError(f"Contexts: eval_contexts must be the same at every call ({d})")
+    sets = _task_call("eval_sets", task.eval_sets)
+    for name, c in sets.items():
+        _check_contexts(task, f"eval_sets()[{name!r}]", c)
+        d = _diff(_task_call("eval_sets", task.eval_sets)[name], c)
+        if d is not None:
+            raise AssertionError(f"Contexts: eval_sets()[{name!r}] must be the same at every call")
+    report["contexts"] = "ok"
     policy = task.initial_policy()
     if (policy.context_dim, policy.omega_dim) != (C, W):
         raise AssertionError("initial_policy dimensions do not match the task")
@@ -212,7 +444,7 @@ def check_task(task, batch: int = 4, seed: int = 0, graph=None, samples: int = 3
 
     # randomness: seeded, noisy or not
     def simulate(c, w, s, what="simulate"):
-        return _call(what, task.simulate, c, w, _gen(s))
+        return _task_call(what, task.simulate, c, w, _gen(s))
 
     out1 = simulate(ctx, omegas, seed + 1)
     if not isinstance(out1, Mapping) or not out1:
@@ -221,10 +453,11 @@ def check_task(task, batch: int = 4, seed: int = 0, graph=None, samples: int = 3
         if not torch.is_tensor(v) or v.ndim < 1 or v.shape[0] != batch:
             shape = tuple(v.shape) if torch.is_tensor(v) else type(v).__name__
             raise AssertionError(f"outcome field {k!r} has no leading batch dim {batch}: {shape}")
+    _check_outcome_dtypes("simulate", out1, torch.float64)
     # one call first: another seed (and, for a context-free outcome, other contexts) giving the
     # same outcome shows a seeded, noise-free (context-free) simulator; otherwise find out which
     free = not task.outcome_depends_on_context
-    other = _call("sample_contexts", task.sample_contexts, batch, _gen(seed + 5))
+    other = _task_call("sample_contexts", task.sample_contexts, batch, _gen(seed + 5))
     noisy, context_diff = False, None
     if _outcome_diff(simulate(other if free else ctx, omegas, seed + 2), out1) is not None:
         _expect_same(
@@ -241,10 +474,12 @@ def check_task(task, batch: int = 4, seed: int = 0, graph=None, samples: int = 3
             "generator): the Trainer runs the batch with the first episode's generator, so a "
             "resumed run would not repeat it; set batch_execution = False"
         )
+    report["randomness"] = "ok"
+    report["batch_execution"] = "ok"
 
     # batched == per item
     def execute(k, s):
-        one, duration = _call("execute", task.execute, ctx[k], omegas[k], _gen(s))
+        one, duration = _task_call("execute", task.execute, ctx[k], omegas[k], _gen(s))
         if set(one) != set(out1):
             raise AssertionError(f"execute's fields {sorted(one)} != simulate's {sorted(out1)}")
         return one, duration
@@ -283,25 +518,51 @@ def check_task(task, batch: int = 4, seed: int = 0, graph=None, samples: int = 3
                     f"batched simulate must equal per-item execute in distribution (item {k}, "
                     f"{samples} draws each; {d})"
                 )
+    report["batched simulate == per-item execute"] = "ok"
 
     if context_diff is not None:
         raise AssertionError(
             "outcome_depends_on_context=False, but the outcome changed with the context for the "
             f"same omegas and generator ({context_diff}); set outcome_depends_on_context = True"
         )
+    report["outcome_depends_on_context"] = "ok"
 
     _check_scores(task, out1, ctx)
+    report["scoring shapes"] = "ok"
+
+    # finite over the whole box: the initial policy's mean at the corners, centre, random points
+    box = _box_points(task, batch, seed + 20)
+    with torch.no_grad():
+        w_box = policy.mean(box).to(torch.float64)
+    out_box = simulate(box, w_box, seed + 21, "simulate over the box")
+    if set(out_box) != set(out1) or any(
+        tuple(out_box[k].shape[1:]) != tuple(out1[k].shape[1:]) for k in out1
+    ):
+        shapes = {k: tuple(v.shape[1:]) for k, v in out_box.items()}
+        raise AssertionError(
+            "Shapes, dtypes: simulate must give the same fields and trailing shapes for every "
+            f"input (stored episodes are stacked): {shapes} != "
+            f"{ {k: tuple(v.shape[1:]) for k, v in out1.items()} }"
+        )
+    _check_outcome_dtypes("simulate", out_box, torch.float64)
+    report["shapes, dtypes"] = "ok"
+    _check_finite(task, "simulate", out_box, box)
+    report["finite"] = "ok"
 
     # an episode (``one``: item 0 executed alone) survives the store
-    ep = Episode(0, ctx[0], omegas[0], float(task.reward(one, ctx[0])), one, duration=duration)
+    r0 = _task_call("reward", task.reward, one, ctx[0])
+    ep = Episode(0, ctx[0], omegas[0], float(r0), one, duration=duration)
     back = Episode.from_dict(ep.to_dict())
     _expect_same(back.outcome, one, "an outcome must survive the store's serialisation")
+    report["inputs untouched"] = "ok"
 
     # the forward-model contract
     if isinstance(task, ModelBasedTask):
-        _check_model(task, graph, ctx, omegas, out1, seed=seed)
+        report.update(_check_model(task, graph, ctx, omegas, out1, seed=seed))
     else:
         _refuse_plain(task, graph is not None)
+        report["node_data, rollout"] = "not checked: a plain Task has no forward model"
+    return report
 
 
 def _check_scores(task, out: Mapping, ctx: torch.Tensor) -> None:
@@ -309,11 +570,11 @@ def _check_scores(task, out: Mapping, ctx: torch.Tensor) -> None:
     B, C = ctx.shape
     half = {k: v.reshape(2, B // 2, *v.shape[1:]) for k, v in out.items()}
     c2 = ctx.reshape(2, B // 2, C)
-    for name in ("error", "reward", "flags", "metrics"):  # reward often calls error
+    for name in ("error", "reward", "flags", "metrics", "reward_terms"):  # reward calls error
         fn = getattr(task, name)
-        full = _call(f"{name} over leading shape ({B},)", fn, out, ctx)
-        shaped = _call(f"{name} over leading shape (2, {B // 2})", fn, half, c2)
-        single = _call(f"{name} of one unbatched item", fn, _item(out, 0), ctx[0])
+        full = _task_call(f"{name} over leading shape ({B},)", fn, out, ctx)
+        shaped = _task_call(f"{name} over leading shape (2, {B // 2})", fn, half, c2)
+        single = _task_call(f"{name} of one unbatched item", fn, _item(out, 0), ctx[0])
         if name in ("reward", "error"):
             full, shaped, single = {name: full}, {name: shaped}, {name: single}
         elif set(shaped) != set(full) or set(single) != set(full):
@@ -410,6 +671,29 @@ class _Probe(Node):
         return self.node.predict(X)[0] if self.mean_only else self.node.sample(X, noise)
 
 
+class _Replay(Node):
+    """A node that memorises its training rows: it answers a query with the ``Y`` of the
+    nearest recorded ``X`` (noise off) and counts the queries no recorded row matches."""
+
+    def fit(self, X: torch.Tensor, Y: torch.Tensor) -> _Replay:
+        self.X, self.Y = X.detach().to(torch.float64), Y.detach().to(torch.float64)
+        self.scale = 1.0 + float(self.X.abs().max()) if self.X.numel() else 1.0
+        self.queries, self.missed = 0, 0
+        return self
+
+    def predict(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        q = X.detach().reshape(-1, X.shape[-1]).to(torch.float64)
+        dist, idx = ((q[:, None] - self.X[None]) ** 2).sum(-1).min(-1)
+        dist = dist.sqrt()
+        self.queries += len(q)
+        self.missed += int((dist > _rtol(X) * self.scale).sum())
+        mean = self.Y[idx].reshape(*X.shape[:-1], self.Y.shape[-1]).to(X)
+        return mean, torch.zeros_like(mean)
+
+    def sample(self, X: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
+        return self.predict(X)[0]
+
+
 def default_graph(task) -> ForwardModelGraph:
     """One affine least-squares node per ``task.model_nodes`` (fast, for the checks)."""
     return ForwardModelGraph({name: _LeastSquaresNode() for name in task.model_nodes})
@@ -465,7 +749,7 @@ def _node_data(task, contexts, omegas, outcome) -> dict[str, tuple[torch.Tensor,
     data = {}
     for name in _check_model_nodes(task):
         what = f"node_data({name!r}, contexts, omegas, outcome)"
-        res = _call(what, task.node_data, name, contexts, omegas, outcome)
+        res = _task_call(what, task.node_data, name, contexts, omegas, outcome)
         if not (
             isinstance(res, (tuple, list)) and len(res) == 2 and all(map(torch.is_tensor, res))
         ):
@@ -485,20 +769,158 @@ def _node_data(task, contexts, omegas, outcome) -> dict[str, tuple[torch.Tensor,
     return data
 
 
-def check_model(task, graph=None, episodes: int = 4, seed: int = 0, M: int = 4, L: int = 3):
+def check_model(
+    task, graph=None, episodes: int = 4, seed: int = 0, M: int = 4, L: int = 3
+) -> ContractReport:
     """Fit ``graph`` (default: :func:`default_graph`) on ``episodes`` simulated episodes of the
-    task's initial policy and check ``node_data`` and ``rollout`` (module docstring)."""
+    task's initial policy and check ``node_data`` and ``rollout`` (module docstring); returns
+    a :class:`ContractReport`."""
     if not isinstance(task, ModelBasedTask):
         _refuse_plain(task, True)
-    ctx = _call("sample_contexts", task.sample_contexts, episodes, _gen(seed))
+    ctx = _task_call("sample_contexts", task.sample_contexts, episodes, _gen(seed))
     omegas = task.initial_policy().sample(ctx, _gen(seed + 1)).to(torch.float64)
-    out = _call("simulate", task.simulate, ctx, omegas, _gen(seed + 2))
-    _check_model(task, graph, ctx, omegas, out, seed=seed, M=M, L=L)
+    out = _task_call("simulate", task.simulate, ctx, omegas, _gen(seed + 2))
+    return _check_model(task, graph, ctx, omegas, out, seed=seed, M=M, L=L)
 
 
-def _check_model(task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 3) -> None:
+def _sorted_rows(X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """The rows ``[X | Y]`` in lexicographic order (to compare two sets of rows)."""
+    R = torch.cat([X, Y], -1).detach().to(torch.float64)
+    order = torch.arange(len(R))
+    for j in reversed(range(R.shape[1])):  # a stable sort per column, the last first
+        order = order[torch.sort(R[order, j], stable=True).indices]
+    return R[order]
+
+
+def _distinct_rows(X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
+    """The distinct rows ``[X | Y]`` (equal up to round-off counted once), sorted."""
+    R = _sorted_rows(X, Y)
+    if len(R) < 2:
+        return R
+    a, b = R[1:], R[:-1]
+    tol = _rtol(X, Y) * (1.0 + b.abs())
+    same = (((a - b).abs() <= tol) | (a.isnan() & b.isnan())).all(-1)
+    return R[torch.cat([torch.tensor([True]), ~same])]
+
+
+def _check_concatenation(task, data, ctx, omegas, out, report: ContractReport) -> None:
+    """*node_data*: the rows of N episodes are those of each episode alone, concatenated in
+    episode order. Other rows fail; the same rows in another order are a warning."""
+    alone = [
+        _node_data(task, ctx[i : i + 1], omegas[i : i + 1], _item(out, slice(i, i + 1)))
+        for i in range(len(ctx))
+    ]
+    for name, (X, Y) in data.items():
+        Xs, Ys = torch.cat([a[name][0] for a in alone]), torch.cat([a[name][1] for a in alone])
+        if _diff(X, Xs) is None and _diff(Y, Ys) is None:
+            continue
+        d = _diff(_distinct_rows(X, Y), _distinct_rows(Xs, Ys))
+        if d is not None:
+            raise AssertionError(
+                f"node_data: the rows of N episodes must be those of each episode alone, "
+                f"concatenated in episode order (node {name!r}: the rows [X | Y] of "
+                f"{len(ctx)} episodes against theirs one by one: {d}); rows of one episode "
+                "paired with another's, or built from the batch as a whole"
+            )
+        report.warn(
+            f"node_data {name!r} order",
+            f"node_data({name!r}) gives the rows of {len(ctx)} episodes ({len(X)}) in another "
+            f"order or number than each episode's rows concatenated in episode order "
+            f"({len(Xs)}), though the same distinct rows: the contract wants episode order "
+            "(PILCO's subset: recent and a node's max_points subsampling take rows by position)",
+        )
+
+
+def _replay(task, ctx, omegas, out, seed: int, report: ContractReport) -> None:
+    """*node_data* and *rollout* together: with nodes that memorise their node_data rows (the
+    recorded next values, noise off), rolling out the recorded episodes' own contexts and
+    omegas must give back their recorded outcomes (where every node query found its recorded
+    row) or at least their rewards and errors; in float64 and in float32."""
+    promise = "node_data + rollout replay"
+    finite = torch.ones(len(ctx), dtype=torch.bool)
+    for v in out.values():
+        if v.is_floating_point():
+            finite &= torch.isfinite(v).reshape(len(v), -1).all(-1)
+    if not bool(finite.any()):
+        report.skip(promise, "no recorded episode is finite")
+        return
+    ctx, omegas, out = ctx[finite], omegas[finite], _item(out, finite)
+    n = len(ctx)
+    nodes = tuple(task.model_nodes)
+    reward = _task_call("reward", task.reward, out, ctx).to(torch.float64)
+    error = _task_call("error", task.error, out, ctx).to(torch.float64)
+    td = _task_call("training_data", task.training_data, ctx, omegas, out)
+    rule = (
+        "node_data and rollout must agree: with nodes that memorise their node_data rows and "
+        "answer the recorded next values (noise off), rollout of the recorded episodes' own "
+        "contexts and omegas must give back their recorded "
+    )
+    hint = (
+        "; node_data pairs rows of X and Y wrongly, or rollout wires a node wrongly (feeds it "
+        "other inputs than its node_data X, or takes another node's answer)"
+    )
+    for dtype in (torch.float64, torch.float32):
+        replay = {name: _Replay() for name in nodes}
+        graph = ForwardModelGraph(replay)
+        _call("graph.fit(task.training_data(...))", graph.fit, td)
+        graph.to(dtype=dtype)
+        c, w = ctx.to(dtype), omegas.to(dtype)
+        what = f"rollout ({str(dtype).replace('torch.', '')})"
+        pred = _task_call(what, task.rollout, graph, c, w, 2, _gen(seed + 30))
+        for k, v in pred.items():
+            if v.is_floating_point() and v.dtype != dtype:
+                raise AssertionError(
+                    f"rollout: {what} gave field {k!r} as {v.dtype}: float32 roll-outs are "
+                    "allowed, so compute in the inputs' dtype"
+                )
+        c2 = c[:, None].expand(n, 2, -1)
+        r = _task_call(f"reward of the {what}'s outcome", task.reward, pred, c2)
+        if r.dtype != dtype or tuple(r.shape) != (n, 2):
+            raise AssertionError(
+                f"Shapes, dtypes: reward of the {what}'s outcome is {r.dtype} "
+                f"{tuple(r.shape)}, expected {dtype} {(n, 2)} (the roll-out's dtype)"
+            )
+        e = _task_call(f"error of the {what}'s outcome", task.error, pred, c2)
+        own_noise = dtype == torch.float64 and (
+            _outcome_diff(_task_call(what, task.rollout, graph, c, w, 2, _gen(seed + 31)), pred)
+            is not None
+        )
+        if own_noise:
+            report.skip(
+                promise,
+                "the rollout draws randomness of its own besides the nodes' noise (e.g. start "
+                "states), so it cannot replay the recorded episodes",
+            )
+            return
+        missed = {name: (p.missed, p.queries) for name, p in replay.items() if p.missed}
+        if not missed:  # every query was a recorded row: the whole outcome comes back
+            recorded = {k: out[k][:, None].expand_as(v) for k, v in pred.items() if k in out}
+            d = _outcome_diff(pred, recorded)
+            if d is not None:
+                raise AssertionError(f"{rule}outcomes ({what}: {d}){hint}")
+        for name, got, want in (("reward", r, reward), ("error", e, error)):
+            d = _diff(got.to(torch.float64), want[:, None].expand(n, 2))
+            if d is None:
+                continue
+            if missed:
+                queries = ", ".join(f"{m} of {q} for {k!r}" for k, (m, q) in missed.items())
+                report.skip(
+                    promise,
+                    f"the {what} fed nodes inputs that no recorded row has ({queries}) and its "
+                    f"{name} differs from the recorded one ({d}): the rollout approximates the "
+                    "simulator beyond its nodes, or wires a node wrongly; the replay cannot tell",
+                )
+                return
+            raise AssertionError(f"{rule}{name}s ({what}: {d}){hint}")
+    report[promise] = "ok"
+
+
+def _check_model(
+    task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 3
+) -> ContractReport:
     if M < 3 or L < 2:
         raise ValueError(f"check_model: M={M} must be >= 3 and L={L} >= 2")
+    report = ContractReport()
     nodes = _check_model_nodes(task)
     data = _node_data(task, ctx, omegas, out)
     first = _node_data(task, ctx[:1], omegas[:1], _item(out, slice(0, 1)))
@@ -510,7 +932,9 @@ def _check_model(task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 
                 f"episode but X {tuple(X.shape)}, Y {tuple(Y.shape)} from {len(ctx)}: the "
                 "columns d, D must not depend on the number of episodes"
             )
-    td = _call("training_data", task.training_data, ctx, omegas, out)
+    _check_concatenation(task, data, ctx, omegas, out, report)
+    report["node_data"] = "ok"
+    td = _task_call("training_data", task.training_data, ctx, omegas, out)
     if set(td) != set(nodes):
         raise AssertionError(f"training_data gave nodes {sorted(td)}, model_nodes {list(nodes)}")
     graph = default_graph(task) if graph is None else graph
@@ -523,12 +947,12 @@ def _check_model(task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 
         )
 
     # rollout inputs: M distinct (context, omega) samples
-    c = _call("sample_contexts", task.sample_contexts, M, _gen(seed + 7))
+    c = _task_call("sample_contexts", task.sample_contexts, M, _gen(seed + 7))
     w = task.initial_policy().sample(c, _gen(seed + 8)).to(torch.float64)
 
     def rollout(mean_only: bool, s: int, contexts=c, omegas=w, n=L):
         probes = {n: _Probe(n, graph[n], data[n][0].shape[1], mean_only) for n in nodes}
-        res = _call(
+        res = _task_call(
             "rollout", task.rollout, ForwardModelGraph(probes), contexts, omegas, n, _gen(s)
         )
         return res, probes
@@ -543,7 +967,8 @@ def _check_model(task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 
         if not torch.is_tensor(v) or tuple(v.shape) != want:
             shape = tuple(v.shape) if torch.is_tensor(v) else type(v).__name__
             raise AssertionError(f"rollout's field {k!r} is {shape}, expected (M, L, ...) = {want}")
-    r = _call("reward of the rollout's outcome", task.reward, pred, c[:, None].expand(M, L, -1))
+    cM = c[:, None].expand(M, L, -1)
+    r = _task_call("reward of the rollout's outcome", task.reward, pred, cM)
     if tuple(r.shape) != (M, L):
         raise AssertionError(
             f"reward of the rollout's outcome is {tuple(r.shape)}, expected {(M, L)}"
@@ -587,7 +1012,7 @@ def _check_model(task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 
             f"{rule} (permuting the samples did not permute the outcome, noise-free nodes)",
         )
         if not task.outcome_depends_on_context:
-            other = _call("sample_contexts", task.sample_contexts, M, _gen(seed + 11))
+            other = _task_call("sample_contexts", task.sample_contexts, M, _gen(seed + 11))
             d = _outcome_diff(rollout(True, seed + 9, other)[0], mean_a)
             if d is not None:
                 raise AssertionError(
@@ -604,6 +1029,9 @@ def _check_model(task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 
             )
             if d is not None:
                 raise AssertionError(f"{rule} (permuting the samples changed sample {j}; {d})")
+    report["rollout"] = "ok"
+    _replay(task, ctx, omegas, out, seed, report)
+    return report
 
 
 class TaskTestCase:

@@ -141,7 +141,7 @@ class UnseededSimulator(Slide):
         (WrongRewardShape(), r"reward gave \(4, 1\), expected \(4,\)"),
         (RewardAveragedOverTheBatch(), "reward must score each item on its own"),
         (WrongIndexInError(), r"error over leading shape \(2, 2\)"),
-        (UnseededSimulator(), "seeded simulate must repeat"),
+        (UnseededSimulator(), r"Randomness: simulate drew from the global RNG \(torch.random\)"),
     ),
 )
 def test_the_bugs_caught_before_stay_caught(task, rule):
