@@ -72,13 +72,15 @@ the ``(context, omega)`` samples permutes the outcome the same way (and, with
 The replay (``node_data`` and ``rollout`` together, which covers whole families of mistakes:
 rows of X and Y paired wrongly, a node fed another node's inputs or answer): every node is
 replaced by one that memorises its ``node_data`` rows and answers a query with the recorded
-``Y`` of the nearest recorded ``X``, noise off; rolling out the recorded episodes' own contexts
-and omegas must then give back their recorded outcome fields (where every query found its
-recorded row) and their rewards and errors, in float64 and in float32 (where the fields, the
-reward ``(M, L)`` and its dtype must be float32 too). It cannot decide, and says so, for a
-rollout with randomness of its own (start states drawn in the rollout) and for one whose
-queries miss the recorded rows while the reward differs (a rollout that approximates the
-simulator beyond its nodes, as hockey's geometric contact does).
+``Y`` of the recorded ``X`` it matches, noise off; rolling out the recorded episodes' own
+contexts and omegas must then give back their recorded outcome fields, rewards and errors, in
+float64 and in float32 (where the fields, the reward ``(M, L)`` and its dtype must be float32
+too). A query no recorded row matches is
+answered with nan, so the entries computed before any such miss are compared (a shifted row
+pairing shows at once, though its tail misses). It cannot decide, and says so, for a rollout
+with randomness of its own (start states drawn in the rollout) or one whose every entry
+follows a miss; ``replay=False`` turns it off for a rollout that by design is not
+the simulator with its learned parts as nodes (hockey's strike ramp and geometric contact).
 
 Not checked: devices (a CUDA rollout), and finiteness for omegas other than the initial
 policy's mean.
@@ -382,7 +384,7 @@ def _check_finite(task, what: str, out: Mapping, contexts: torch.Tensor) -> None
 
 
 def check_task(
-    task, batch: int = 4, seed: int = 0, graph=None, samples: int = 32
+    task, batch: int = 4, seed: int = 0, graph=None, samples: int = 32, replay: bool = True
 ) -> ContractReport:
     """Check a Task against its contract (see the module docstring for the rules).
 
@@ -395,6 +397,10 @@ def check_task(
             "this task is meant for GPREPS" and is refused.
         samples: draws per item for a noisy task's batched == per-item comparison (``batch *
             samples`` calls of ``execute``).
+        replay: run the replay of :func:`check_model` (module docstring); False for a rollout
+            that by design is not the simulator with its learned parts as nodes (hockey's
+            strike ramp and geometric contact, a tracked observation's noise): the replay is
+            then reported not checked.
 
     Returns:
         a :class:`ContractReport`, ``{promise: "ok" | "not checked: why"}``; a broken promise
@@ -490,7 +496,12 @@ def check_task(
             _expect_same(
                 one,
                 _item(out1, k),
-                f"batched simulate must equal per-item execute (item {k} of a noise-free task)",
+                f"batched simulate must equal per-item execute (item {k} of a noise-free task"
+                + (
+                    "; batch_execution=True: the Trainer runs the real episodes as one batch)"
+                    if getattr(task, "batch_execution", False)
+                    else ")"
+                ),
             )
     else:
         one, duration = execute(0, seed + 3)
@@ -558,7 +569,7 @@ def check_task(
 
     # the forward-model contract
     if isinstance(task, ModelBasedTask):
-        report.update(_check_model(task, graph, ctx, omegas, out1, seed=seed))
+        report.update(_check_model(task, graph, ctx, omegas, out1, seed=seed, replay=replay))
     else:
         _refuse_plain(task, graph is not None)
         report["node_data, rollout"] = "not checked: a plain Task has no forward model"
@@ -673,7 +684,8 @@ class _Probe(Node):
 
 class _Replay(Node):
     """A node that memorises its training rows: it answers a query with the ``Y`` of the
-    nearest recorded ``X`` (noise off) and counts the queries no recorded row matches."""
+    recorded ``X`` it matches (noise off); a query no recorded row matches (up to round-off) is
+    counted and answered with nan, so that whatever the rollout computes from it is nan."""
 
     def fit(self, X: torch.Tensor, Y: torch.Tensor) -> _Replay:
         self.X, self.Y = X.detach().to(torch.float64), Y.detach().to(torch.float64)
@@ -685,13 +697,16 @@ class _Replay(Node):
         q = X.detach().reshape(-1, X.shape[-1]).to(torch.float64)
         dist, idx = ((q[:, None] - self.X[None]) ** 2).sum(-1).min(-1)
         dist = dist.sqrt()
+        miss = ~(dist <= _rtol(X) * self.scale)
         self.queries += len(q)
-        self.missed += int((dist > _rtol(X) * self.scale).sum())
-        mean = self.Y[idx].reshape(*X.shape[:-1], self.Y.shape[-1]).to(X)
+        self.missed += int(miss.sum())
+        Y = torch.where(miss[:, None], torch.nan, self.Y[idx])  # what follows a miss is nan
+        mean = Y.reshape(*X.shape[:-1], self.Y.shape[-1]).to(X)
         return mean, torch.zeros_like(mean)
 
     def sample(self, X: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        return self.predict(X)[0]
+        mean, var = self.predict(X)
+        return mean + var * noise  # noise off, but its dtype and shape count as a real node's
 
 
 def default_graph(task) -> ForwardModelGraph:
@@ -770,7 +785,13 @@ def _node_data(task, contexts, omegas, outcome) -> dict[str, tuple[torch.Tensor,
 
 
 def check_model(
-    task, graph=None, episodes: int = 4, seed: int = 0, M: int = 4, L: int = 3
+    task,
+    graph=None,
+    episodes: int = 4,
+    seed: int = 0,
+    M: int = 4,
+    L: int = 3,
+    replay: bool = True,
 ) -> ContractReport:
     """Fit ``graph`` (default: :func:`default_graph`) on ``episodes`` simulated episodes of the
     task's initial policy and check ``node_data`` and ``rollout`` (module docstring); returns
@@ -780,7 +801,7 @@ def check_model(
     ctx = _task_call("sample_contexts", task.sample_contexts, episodes, _gen(seed))
     omegas = task.initial_policy().sample(ctx, _gen(seed + 1)).to(torch.float64)
     out = _task_call("simulate", task.simulate, ctx, omegas, _gen(seed + 2))
-    return _check_model(task, graph, ctx, omegas, out, seed=seed, M=M, L=L)
+    return _check_model(task, graph, ctx, omegas, out, seed=seed, M=M, L=L, replay=replay)
 
 
 def _sorted_rows(X: torch.Tensor, Y: torch.Tensor) -> torch.Tensor:
@@ -893,30 +914,36 @@ def _replay(task, ctx, omegas, out, seed: int, report: ContractReport) -> None:
             )
             return
         missed = {name: (p.missed, p.queries) for name, p in replay.items() if p.missed}
-        if not missed:  # every query was a recorded row: the whole outcome comes back
-            recorded = {k: out[k][:, None].expand_as(v) for k, v in pred.items() if k in out}
-            d = _outcome_diff(pred, recorded)
-            if d is not None:
-                raise AssertionError(f"{rule}outcomes ({what}: {d}){hint}")
-        for name, got, want in (("reward", r, reward), ("error", e, error)):
-            d = _diff(got.to(torch.float64), want[:, None].expand(n, 2))
-            if d is None:
+        # the entries computed before any miss (finite) must be the recorded ones
+        recorded = {k: out[k][:, None].expand_as(v) for k, v in pred.items() if k in out}
+        recorded["reward"], pred["reward"] = reward[:, None].expand(n, 2), r.to(torch.float64)
+        recorded["error"], pred["error"] = error[:, None].expand(n, 2), e.to(torch.float64)
+        decided = 0
+        for k, want in recorded.items():
+            got = pred[k]
+            if not got.is_floating_point():
                 continue
-            if missed:
-                queries = ", ".join(f"{m} of {q} for {k!r}" for k, (m, q) in missed.items())
-                report.skip(
-                    promise,
-                    f"the {what} fed nodes inputs that no recorded row has ({queries}) and its "
-                    f"{name} differs from the recorded one ({d}): the rollout approximates the "
-                    "simulator beyond its nodes, or wires a node wrongly; the replay cannot tell",
-                )
-                return
-            raise AssertionError(f"{rule}{name}s ({what}: {d}){hint}")
+            want = want.to(got.dtype)
+            ok = torch.isfinite(got)
+            decided += int(ok.sum())
+            d = _diff(torch.where(ok, got, want), want)
+            if d is not None:
+                where = f"outcomes ({what}: field {k!r}" if k in out else f"{k}s ({what}"
+                raise AssertionError(f"{rule}{where}: {d}){hint}")
+        if not decided:
+            queries = ", ".join(f"{m} of {q} for {k!r}" for k, (m, q) in missed.items())
+            report.skip(
+                promise,
+                f"the {what} fed nodes inputs that no recorded row has ({queries}) before any "
+                "outcome entry could be compared: the rollout approximates the simulator "
+                "beyond its nodes, or wires a node wrongly; the replay cannot tell",
+            )
+            return
     report[promise] = "ok"
 
 
 def _check_model(
-    task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 3
+    task, graph, ctx, omegas, out, seed: int, M: int = 4, L: int = 3, replay: bool = True
 ) -> ContractReport:
     if M < 3 or L < 2:
         raise ValueError(f"check_model: M={M} must be >= 3 and L={L} >= 2")
@@ -1030,17 +1057,26 @@ def _check_model(
             if d is not None:
                 raise AssertionError(f"{rule} (permuting the samples changed sample {j}; {d})")
     report["rollout"] = "ok"
-    _replay(task, ctx, omegas, out, seed, report)
+    if replay:
+        _replay(task, ctx, omegas, out, seed, report)
+    else:
+        report.skip(
+            "node_data + rollout replay",
+            "replay=False (the rollout is not the simulator with its learned parts as nodes)",
+        )
     return report
 
 
 class TaskTestCase:
     """Subclass in your tests and set ``make_task`` (a zero-argument callable) and, for a
-    ModelBasedTask, optionally ``make_graph`` (the forward-model graph to check it with)."""
+    ModelBasedTask, optionally ``make_graph`` (the forward-model graph to check it with) and
+    ``replay`` (see :func:`check_task`)."""
 
     make_task = None
     make_graph = None
+    #: False for a rollout that is not the simulator with its learned parts as nodes
+    replay = True
 
     def test_task_contract(self):
         graph = type(self).make_graph() if type(self).make_graph is not None else None
-        check_task(type(self).make_task(), graph=graph)
+        check_task(type(self).make_task(), graph=graph, replay=type(self).replay)

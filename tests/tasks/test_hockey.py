@@ -52,11 +52,11 @@ def C(*rows):
 
 # -- the contract and bad input ---------------------------------------------------------------
 def test_task_contract(task):
-    check_task(task, batch=2)
+    check_task(task, batch=2, replay=False)  # the rollout's strike ramp and contact are its own
 
 
 def test_task_contract_with_the_gp_graph(task):
-    check_task(task, batch=2, graph=gp_graph())
+    check_task(task, batch=2, graph=gp_graph(), replay=False)
 
 
 def test_yaml_holds_every_constant_with_the_code_defaults():
@@ -396,7 +396,7 @@ def test_tracked_collision_data_match_the_true_contact_with_the_margin():
 def test_tracked_task_contract():
     t = HockeyTask(context_high=(2.5, 1.5, 0.6), tracking={"enabled": True})
     try:
-        check_task(t, batch=2, samples=16, graph=gp_graph())
+        check_task(t, batch=2, samples=16, graph=gp_graph(), replay=False)
     finally:
         t.scene.close()
 
