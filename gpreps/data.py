@@ -49,6 +49,8 @@ class Episode:
         flags: task flags (e.g. ``{"fell": 0.0}``).
         failed: the execution diverged (NaN / exploding states); stored but never used to learn.
         duration: seconds of real experience the episode took.
+        failure: why it failed ("" if it did not), e.g. which outcome field was non-finite
+            (stored only for a failed episode).
     """
 
     index: int
@@ -60,6 +62,7 @@ class Episode:
     flags: dict[str, float] = field(default_factory=dict)
     failed: bool = False
     duration: float = 0.0
+    failure: str = ""
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data for ``torch.save``. Tensors are cloned: an episode's fields are often views
@@ -69,7 +72,7 @@ class Episode:
         def own(t: torch.Tensor) -> torch.Tensor:
             return t.detach().cpu().clone()
 
-        return {
+        d = {
             "format": FORMAT,
             "index": int(self.index),
             "context": own(self.context),
@@ -81,6 +84,9 @@ class Episode:
             "failed": bool(self.failed),
             "duration": float(self.duration),
         }
+        if self.failure:  # only then: the files of episodes that did not fail stay as they were
+            d["failure"] = str(self.failure)
+        return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any], source: str = "<dict>") -> Episode:
@@ -97,6 +103,7 @@ class Episode:
                 flags=dict(d["flags"]),
                 failed=bool(d["failed"]),
                 duration=float(d["duration"]),
+                failure=str(d.get("failure", "")),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise StoreError(f"{source} is a malformed episode: {e!r}") from e

@@ -55,7 +55,7 @@ from gpreps.data import (
     safe_torch_load,
     set_aside,
 )
-from gpreps.errors import ConfigError, StoreError, check_positive
+from gpreps.errors import ConfigError, ShapeError, StoreError, check_positive
 from gpreps.interfaces import LOGGER_METHODS, Learner, Logger, SampleSource
 from gpreps.loggers import NullLogger
 from gpreps.tasks.base import Task
@@ -142,6 +142,64 @@ def check_trainer_arguments(
             f"model (ModelRollouts, GPDirect), not {type(source).__name__}: without one, "
             "more updates per draw would reuse the same samples"
         )
+
+
+def check_task_before_episodes(task: Task) -> None:
+    """Refuse a task that breaks a promise checkable for free, before the first episode: its
+    ``eval_contexts()`` (float64 ``(E, C)``, E >= 1, finite, inside the box) and each of its
+    ``eval_sets()``. Free means no simulator call, no robot time and no random number: the
+    run's generators are derived from its seed alone, so a run with the check repeats one
+    without it. Raises ShapeError (the shape) or ConfigError (the rest), naming the method and
+    the promise; the rest of the contract is :func:`gpreps.testing.check_task`'s."""
+    sets = [("eval_contexts()", task.eval_contexts())]
+    sets += [(f"eval_sets()[{k!r}]", v) for k, v in task.eval_sets().items()]
+    C = task.context_dim
+    for what, c in sets:
+        where = f"{type(task).__name__}.{what}"
+        if not torch.is_tensor(c) or c.ndim != 2 or c.shape[1] != C or len(c) < 1:
+            shape = tuple(c.shape) if torch.is_tensor(c) else type(c).__name__
+            raise ShapeError(
+                f"{where} gave {shape}, expected float64 (E, {C}) with E >= 1, one column "
+                f"per context {task.context_names} (the task contract: Contexts)"
+            )
+        if c.dtype != torch.float64:
+            raise ConfigError(
+                f"{where} gave {c.dtype} contexts, expected torch.float64 (the task contract: "
+                "Contexts)"
+            )
+        bad = ~torch.isfinite(c).all(-1)
+        if C:
+            bad |= ((c < task.context_low) | (c > task.context_high)).any(-1)
+        if bool(bad.any()):
+            i = int(bad.nonzero()[0])
+            box = ", ".join(
+                f"{n} in [{lo:g}, {hi:g}]"
+                for n, lo, hi in zip(
+                    task.context_names, task.context_low.tolist(), task.context_high.tolist()
+                )
+            )
+            raise ConfigError(
+                f"{where} has {int(bad.sum())} of {len(c)} contexts outside the context box "
+                f"({box}), e.g. row {i}: {c[i].tolist()} (the task contract: Contexts, the "
+                "evaluation contexts lie inside the box)"
+            )
+
+
+def failure_reason(outcome: Mapping[str, torch.Tensor], reward: float | None) -> str:
+    """Why an episode is a failed one ("" if it is not): the first outcome field with
+    non-finite entries (how many, the first one's index and value), else a non-finite
+    reward."""
+    for k, v in outcome.items():
+        bad = ~torch.isfinite(v) if (v.is_floating_point() or v.is_complex()) else None
+        if bad is not None and bool(bad.any()):
+            i = tuple(int(j) for j in bad.nonzero()[0])
+            return (
+                f"outcome field {k!r} has {int(bad.sum())} non-finite entries (of {v.numel()}), "
+                f"the first at {i}: {float(v[i])!r}"
+            )
+    if reward is not None and not math.isfinite(reward):
+        return f"the reward is {reward!r} (the outcome is finite)"
+    return ""
 
 
 # -- policies on disk ----------------------------------------------------------------------
@@ -432,6 +490,7 @@ class Trainer:
                 f"(context {task.context_dim}, omega {task.omega_dim})"
             )
         source.check(task)  # e.g. the forward-model nodes against the task's, before any episode
+        check_task_before_episodes(task)  # what is free to check: no episode, no random number
         self.iteration = 0
         self.metrics: list[dict[str, float]] = []
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -529,18 +588,25 @@ class Trainer:
         return context, omega, gen
 
     def _store(self, index, context, omega, outcome, duration) -> Episode:
-        finite = all(bool(torch.isfinite(v).all()) for v in outcome.values())
-        if finite:
+        failure = failure_reason(outcome, None)
+        if not failure:
             c = context.to(next(iter(outcome.values())).dtype)
             reward = float(self.task.reward(outcome, c))
             error = float(self.task.error(outcome, c))
             flags = {k: float(v) for k, v in self.task.flags(outcome, c).items()}
-            failed = not math.isfinite(reward)
+            failure = failure_reason(outcome, reward)
         else:
-            reward, error, flags, failed = float("nan"), float("nan"), {}, True
-        if failed:
-            log.warning("episode %d diverged (non-finite states): stored as failed", index)
-        ep = Episode(index, context, omega, reward, outcome, error, flags, failed, duration)
+            reward, error, flags = float("nan"), float("nan"), {}
+        if failure:
+            log.warning(
+                "episode %d (context %s) failed: %s; stored as failed, never learned from",
+                index,
+                [round(float(x), 6) for x in context.reshape(-1)],
+                failure,
+            )
+        ep = Episode(
+            index, context, omega, reward, outcome, error, flags, bool(failure), duration, failure
+        )
         self.store.append(ep)
         return ep
 

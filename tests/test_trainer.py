@@ -1,12 +1,15 @@
 """End-to-end runs of the Trainer on the cannon (small budgets, fixed seeds)."""
 
+import logging
 from pathlib import Path
 
 import pytest
 import torch
 
 from gpreps.config import build_trainer
-from gpreps.errors import ConfigError, StoreError
+from gpreps.data import EpisodeStore
+from gpreps.errors import ConfigError, ShapeError, StoreError
+from gpreps.tasks.cannon import CannonTask
 from gpreps.trainer import Trainer, load_policy
 from tests.helpers import compose_config, episodes
 
@@ -149,7 +152,7 @@ def test_policy_that_does_not_match_the_task_is_refused(tmp_path):
         make(tmp_path, "task.initial_mean=[0.6,6.0,1.0]", "task.initial_std=[0.1,1.0,1.0]")
 
 
-def test_diverging_episodes_are_stored_flagged_and_not_learned_from(tmp_path):
+def test_diverging_episodes_are_stored_flagged_and_not_learned_from(tmp_path, caplog):
     from gpreps.learners.reps import ContextualREPS
     from gpreps.sources import RealEpisodes
     from gpreps.tasks.cannon import CannonTask
@@ -179,11 +182,102 @@ def test_diverging_episodes_are_stored_flagged_and_not_learned_from(tmp_path):
         episodes_per_update=20,
         progress=False,
     )
-    t.run()
+    with caplog.at_level(logging.WARNING, logger="gpreps.trainer"):
+        t.run()
     failed = [e.index for e in t.store if e.failed]
     assert failed and len(t.store) == 40
     assert not set(failed) & set(seen)
     assert t.metrics[-1]["failed_episodes"] == len(failed)
+    # each failed episode says why, in the log and in the store (on disk too)
+    why = "outcome field 'ball' has 164 non-finite entries (of 164), the first at (0, 0): nan"
+    stored = EpisodeStore(tmp_path / "episodes")
+    for e in stored:
+        assert e.failure == (why if e.failed else "")
+    lines = [r.getMessage() for r in caplog.records if "failed:" in r.getMessage()]
+    assert len(lines) == len(failed) and all(why in line for line in lines)
+    assert f"episode {failed[0]} (context [" in lines[0]
+
+
+def test_a_non_finite_reward_fails_the_episode_and_says_so(tmp_path, caplog):
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+    from gpreps.tasks.cannon import CannonTask
+
+    class LogOfHeight(CannonTask):  # -inf for targets on the ground, nan below
+        def reward(self, outcome, contexts):
+            return super().reward(outcome, contexts) + torch.log(contexts[..., 1] - 1.0)
+
+    t = Trainer(
+        LogOfHeight(),
+        ContextualREPS(),
+        RealEpisodes(),
+        tmp_path,
+        max_episodes=20,
+        initial_episodes=20,
+        episodes_per_update=20,
+        progress=False,
+    )
+    with caplog.at_level(logging.WARNING, logger="gpreps.trainer"):
+        t.collect(range(10))
+    failed = [e for e in t.store if e.failed]
+    assert failed and all(e.failure == "the reward is nan (the outcome is finite)" for e in failed)
+    assert sum("the reward is nan" in r.getMessage() for r in caplog.records) == len(failed)
+
+
+class _EvalOff(CannonTask):
+    """The cannon with its evaluation grid moved (``shift``) or reshaped (``shape``)."""
+
+    def __init__(self, shift=0.0, dtype=torch.float64, columns=None, extra=None):
+        super().__init__()
+        self.shift, self.dtype, self.columns, self.extra = shift, dtype, columns, extra
+
+    def eval_contexts(self):
+        grid = super().eval_contexts() + torch.tensor([self.shift, 0.0], dtype=torch.float64)
+        grid = grid.to(self.dtype)
+        return grid[:, : self.columns] if self.columns else grid
+
+    def eval_sets(self):
+        return {"paper": self.extra} if self.extra is not None else {}
+
+
+@pytest.mark.parametrize(
+    "task,error,rule",
+    [
+        (
+            _EvalOff(shift=0.5),
+            ConfigError,
+            r"_EvalOff.eval_contexts\(\) has 5 of 25 contexts "
+            r"outside the context box \(distance in \[3, 8\], height in \[0, 2\]\), e.g. row 20",
+        ),
+        (
+            _EvalOff(columns=1),
+            ShapeError,
+            r"_EvalOff.eval_contexts\(\) gave \(25, 1\), "
+            r"expected float64 \(E, 2\)",
+        ),
+        (_EvalOff(dtype=torch.float32), ConfigError, r"gave torch.float32 contexts"),
+        (
+            _EvalOff(extra=torch.tensor([[9.0, 1.0]], dtype=torch.float64)),
+            ConfigError,
+            r"_EvalOff.eval_sets\(\)\['paper'\] has 1 of 1 contexts outside the context box",
+        ),
+        (
+            _EvalOff(extra=torch.zeros(0, 2, dtype=torch.float64)),
+            ShapeError,
+            r"eval_sets\(\)\['paper'\] gave \(0, 2\)",
+        ),
+    ],
+    ids=["outside", "columns", "float32", "eval-set-outside", "eval-set-empty"],
+)
+def test_evaluation_contexts_that_break_the_contract_are_refused_before_any_episode(
+    tmp_path, task, error, rule
+):
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+
+    with pytest.raises(error, match=rule):
+        Trainer(task, ContextualREPS(), RealEpisodes(), tmp_path, progress=False)
+    assert not (tmp_path / "episodes").exists()  # refused before the store was made
 
 
 def test_foreign_policy_file_is_refused(tmp_path):
