@@ -66,10 +66,10 @@ class Task(ABC):
         ``sample_contexts``, ``eval_contexts`` and ``eval_sets`` give float64 ``(n, C)`` inside
         the box; the evaluation contexts are the same at every call.
 
-    :func:`gpreps.testing.check_task` checks the shapes, the randomness, batched ``simulate``
-    against ``execute``, ``batch_execution``, ``outcome_depends_on_context`` and that
-    ``sample_contexts`` stays in the box; finiteness, untouched inputs, devices and
-    ``eval_contexts`` inside the box are the author's to keep.
+    :func:`gpreps.testing.check_task` checks each of these promises (finiteness at the box's
+    corners, centre and random points with the initial policy's mean); devices are the
+    author's to keep. The Trainer refuses evaluation contexts that break *Contexts* before the
+    first episode, and logs and stores why an episode failed (``Episode.failure``).
     """
 
     #: False promises that the outcome does not depend on the context (the throw does not know
@@ -284,8 +284,12 @@ class ModelBasedTask(Task):
         L trajectories, so that their spread is the model's. A trajectory that goes non-finite
         is left out of its sample's mean.
 
-    :func:`gpreps.testing.check_model` (run by ``check_task``) checks the names, the shapes of
-    ``node_data`` (not the concatenation), and ``rollout``'s rules but its dtype and device.
+    :func:`gpreps.testing.check_model` (run by ``check_task``) checks the names, the shapes and
+    the concatenation of ``node_data``, ``rollout``'s rules but its device, and both together
+    by a replay: with nodes that memorise their ``node_data`` rows (noise off), rolling out the
+    recorded episodes' own contexts and omegas must give their recorded outcomes back, in
+    float64 and float32 (``replay=False`` for a rollout that is by design not the simulator
+    with its learned parts as nodes, as hockey's).
     """
 
     #: the forward-model nodes :meth:`rollout` uses, by name (``conf/model/<task>.yaml``)

@@ -461,3 +461,29 @@ def test_every_shipped_task_keeps_the_contract(name, overrides, kwargs):
     if name.startswith("hockey"):  # rows puck after puck; a placeholder collision row
         allowed |= {"node_data 'slide' order", "node_data 'collision' order"}
     assert set(report.not_checked) <= allowed, report.not_checked
+
+
+class FlightRowsTimeMajor(CannonTask):
+    """The flight rows of N episodes time after time (X and Y alike): the same rows, paired
+    rightly, in another order than episode after episode."""
+
+    def node_data(self, name, contexts, omegas, outcome):
+        if name != "flight":
+            return super().node_data(name, contexts, omegas, outcome)
+        ball = outcome["ball"]
+        return ball[:, :-1].transpose(0, 1).reshape(-1, 4), ball[:, 1:].transpose(0, 1).reshape(
+            -1, 4
+        )
+
+
+def test_the_same_rows_in_another_order_are_a_warning_not_a_pass():
+    with pytest.warns(ContractNotChecked, match=r"node_data 'flight' order: .* another order"):
+        report = check_task(FlightRowsTimeMajor())
+    assert report["node_data 'flight' order"].startswith("warning: ")
+    assert report["node_data + rollout replay"] == "ok"  # the pairs are right
+
+
+def test_replay_false_is_reported_not_checked():
+    with pytest.warns(ContractNotChecked, match=r"replay: not checked: replay=False"):
+        report = check_task(CannonTask(), replay=False)
+    assert set(report.not_checked) == {"node_data + rollout replay"}
