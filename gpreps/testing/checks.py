@@ -67,7 +67,9 @@ its ``node_data`` gives; is seeded; does not share one noise draw across the ``L
 trajectories; and keeps each sample's context and omega: with every node replaced by its
 predictive mean (a deterministic graph), the ``L`` trajectories of a sample agree and permuting
 the ``(context, omega)`` samples permutes the outcome the same way (and, with
-``outcome_depends_on_context = False``, the outcome does not change with the contexts).
+``outcome_depends_on_context = False``, the outcome does not change with the contexts); and,
+with the graph and the inputs cast to float32, gives float32 fields that ``reward`` scores as
+float32 ``(M, L)`` (the roll-out's dtype).
 
 The replay (``node_data`` and ``rollout`` together, which covers whole families of mistakes:
 rows of X and Y paired wrongly, a node fed another node's inputs or answer): every node is
@@ -852,11 +854,32 @@ def _check_concatenation(task, data, ctx, omegas, out, report: ContractReport) -
         )
 
 
+def _check_rollout_dtype(task, what: str, pred: Mapping, contexts: torch.Tensor, dtype):
+    """*rollout* in the roll-out's dtype: its fields and their reward ``(M, L)`` in ``dtype``;
+    returns the reward."""
+    for k, v in pred.items():
+        if v.is_floating_point() and v.dtype != dtype:
+            raise AssertionError(
+                f"rollout: {what} gave field {k!r} as {v.dtype}: float32 roll-outs are "
+                "allowed, so compute in the inputs' dtype"
+            )
+    M, L = next(iter(pred.values())).shape[:2]
+    r = _task_call(
+        f"reward of the {what}'s outcome", task.reward, pred, contexts[:, None].expand(M, L, -1)
+    )
+    if r.dtype != dtype or tuple(r.shape) != (M, L):
+        raise AssertionError(
+            f"Shapes, dtypes: reward of the {what}'s outcome is {r.dtype} "
+            f"{tuple(r.shape)}, expected {dtype} {(M, L)} (the roll-out's dtype)"
+        )
+    return r
+
+
 def _replay(task, ctx, omegas, out, seed: int, report: ContractReport) -> None:
     """*node_data* and *rollout* together: with nodes that memorise their node_data rows (the
     recorded next values, noise off), rolling out the recorded episodes' own contexts and
-    omegas must give back their recorded outcomes (where every node query found its recorded
-    row) or at least their rewards and errors; in float64 and in float32."""
+    omegas must give back their recorded outcome fields, rewards and errors (each entry that
+    does not follow a query no recorded row matches: those are nan); in float64 and float32."""
     promise = "node_data + rollout replay"
     finite = torch.ones(len(ctx), dtype=torch.bool)
     for v in out.values():
@@ -888,19 +911,8 @@ def _replay(task, ctx, omegas, out, seed: int, report: ContractReport) -> None:
         c, w = ctx.to(dtype), omegas.to(dtype)
         what = f"rollout ({str(dtype).replace('torch.', '')})"
         pred = _task_call(what, task.rollout, graph, c, w, 2, _gen(seed + 30))
-        for k, v in pred.items():
-            if v.is_floating_point() and v.dtype != dtype:
-                raise AssertionError(
-                    f"rollout: {what} gave field {k!r} as {v.dtype}: float32 roll-outs are "
-                    "allowed, so compute in the inputs' dtype"
-                )
+        r = _check_rollout_dtype(task, what, pred, c, dtype)
         c2 = c[:, None].expand(n, 2, -1)
-        r = _task_call(f"reward of the {what}'s outcome", task.reward, pred, c2)
-        if r.dtype != dtype or tuple(r.shape) != (n, 2):
-            raise AssertionError(
-                f"Shapes, dtypes: reward of the {what}'s outcome is {r.dtype} "
-                f"{tuple(r.shape)}, expected {dtype} {(n, 2)} (the roll-out's dtype)"
-            )
         e = _task_call(f"error of the {what}'s outcome", task.error, pred, c2)
         own_noise = dtype == torch.float64 and (
             _outcome_diff(_task_call(what, task.rollout, graph, c, w, 2, _gen(seed + 31)), pred)
@@ -1056,6 +1068,15 @@ def _check_model(
             )
             if d is not None:
                 raise AssertionError(f"{rule} (permuting the samples changed sample {j}; {d})")
+    # the roll-out's dtype (last: casting the graph to float32 and back rounds its nodes)
+    graph.to(dtype=torch.float32)
+    try:
+        p32 = _task_call(
+            "rollout (float32)", task.rollout, graph, c.float(), w.float(), L, _gen(seed + 14)
+        )
+        _check_rollout_dtype(task, "rollout (float32)", p32, c.float(), torch.float32)
+    finally:
+        graph.to(dtype=torch.float64)
     report["rollout"] = "ok"
     if replay:
         _replay(task, ctx, omegas, out, seed, report)
