@@ -495,6 +495,7 @@ class Trainer:
         self.metrics: list[dict[str, float]] = []
         self.run_dir.mkdir(parents=True, exist_ok=True)
         self.store = EpisodeStore(self.run_dir / "episodes")
+        self._batch_checked = False  # batch_execution's promise, on the run's first batch
         self._resume()
         # wall_s: seconds of work on this run so far, carried over a resume
         done = float(self.metrics[-1].get("wall_s", 0.0)) if self.metrics else 0.0
@@ -627,6 +628,8 @@ class Trainer:
         contexts = torch.stack([d[0] for d in draws])
         omegas = torch.stack([d[1] for d in draws])
         outcome = self.task.simulate(contexts, omegas, draws[0][2])
+        if not self._batch_checked:
+            self._check_batch(contexts[-1], omegas[-1], draws[-1][2], outcome)
         return [
             self._store(
                 i,
@@ -637,6 +640,36 @@ class Trainer:
             )
             for k, i in enumerate(indices)
         ]
+
+    def _check_batch(self, context, omega, gen, outcome: Mapping) -> None:
+        """``batch_execution``'s promise, checked on the run's first batch before any of it is
+        stored: its last episode run alone (``execute``, on that episode's own generator, which
+        the batch does not use) gives the batch's outcome for it. One more simulated episode
+        per run; a broken promise is a ConfigError naming the field, and nothing is stored."""
+        one, _ = self.task.execute(context, omega, gen)
+        name = type(self.task).__name__
+        for field, v in outcome.items():
+            got, alone = v[-1].detach(), one.get(field)
+            if alone is None:
+                detail = "missing from execute's outcome"
+            elif tuple(alone.shape) != tuple(got.shape):
+                detail = f"shape {tuple(alone.shape)} alone, {tuple(got.shape)} in the batch"
+            else:
+                a, b = alone.detach().to(torch.float64), got.to(torch.float64)
+                low = any(t.is_floating_point() and t.dtype != torch.float64 for t in (alone, got))
+                scale = float(b.abs().nan_to_num(0.0, 0.0, 0.0).max()) if b.numel() else 0.0
+                ok = (a - b).abs() <= (1e-3 if low else 1e-6) * (1.0 + scale)
+                ok |= (a == b) | (a.isnan() & b.isnan())
+                if bool(ok.all()):
+                    continue
+                detail = f"{int((~ok).sum())} of {ok.numel()} entries differ"
+            raise ConfigError(
+                f"{name}.batch_execution is True, but its batch differs from its items: "
+                f"outcome field {field!r} of the first batch's last episode run alone: {detail} "
+                "(the task contract: batch_execution). Nothing of this batch was stored; make "
+                "simulate's batch equal its items, or set batch_execution = False"
+            )
+        self._batch_checked = True
 
     def evaluate(self) -> dict[str, float]:
         """The policy mean on the task's fixed evaluation contexts (simulator, fixed noise),

@@ -591,3 +591,44 @@ def test_the_named_evaluation_sets_are_reported_beside_the_grid(tmp_path):
     assert abs(out["eval_near_error"] - float(error.mean())) < 1e-12
     assert abs(out["eval_near_error_max"] - float(error.max())) < 1e-12
     assert "eval_error" in out
+
+
+class _BatchUsesTheFirstSpeed(CannonTask):
+    """A noise-free cannon that says ``batch_execution`` but launches a whole batch at its first
+    item's speed: the batch differs from its items run one by one."""
+
+    batch_execution = True
+
+    def __init__(self, broken=True):
+        super().__init__(angle_noise=0.0, speed_noise=0.0)
+        self.broken = broken
+
+    def simulate(self, contexts, omegas, generator=None):
+        if self.broken:
+            omegas = torch.stack([omegas[:, 0], omegas[:1, 1].expand(len(omegas))], -1)
+        return super().simulate(contexts, omegas, generator)
+
+
+@pytest.mark.parametrize("broken", [True, False])
+def test_a_batch_that_differs_from_its_items_is_refused_before_it_is_stored(tmp_path, broken):
+    from gpreps.learners.reps import ContextualREPS
+    from gpreps.sources import RealEpisodes
+
+    task = _BatchUsesTheFirstSpeed(broken)
+    trainer = Trainer(
+        task,
+        ContextualREPS(),
+        RealEpisodes(),
+        tmp_path,
+        max_episodes=12,
+        initial_episodes=6,
+        episodes_per_update=6,
+        progress=False,
+    )
+    if broken:
+        with pytest.raises(ConfigError, match=r"batch_execution is True, but its batch differs"):
+            trainer.run()
+        assert EpisodeStore(tmp_path / "episodes").episodes == []  # nothing of the batch stored
+    else:
+        trainer.run()
+        assert len(EpisodeStore(tmp_path / "episodes").episodes) == 12

@@ -207,6 +207,8 @@ class Task(ABC):
     #: each episode counted ``episode_duration`` seconds, and stores them one by one. A noisy
     #: batch would not repeat after a resume (the first episode differs), so a noisy task (an
     #: instance may set it from its noise in ``__init__``) and a physical system leave it False.
+    #: The Trainer checks the promise on a run's first batch, before storing any of it: its
+    #: last episode run alone with ``execute`` must give the batch's outcome for it.
     batch_execution: bool = False
 
     # -- scoring (batched over any leading shape) ----------------------------------------
