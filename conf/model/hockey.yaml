@@ -4,7 +4,7 @@ _target_: gpreps.models.graph.ForwardModelGraph
 nodes:
   strike:                        # omega (15) -> shooter (x, y, vx, vy, t) after strike_distance m
     _target_: gpreps.models.graph.GPNode
-    warm_start: false           # from scratch; warm starts tried: hit rate >= 0.8 in 3/5 seeds vs 5/5 (results/update_speed.md)
+    warm_start: false           # from scratch: warm starts cost hit rate (docs/design/hockey.md)
     refit_every: 10             # with warm_start: every 10th fit also from scratch
     gp:  # a factory, called per fit; _target_: any class with SparseGP's interface
       _target_: gpreps.models.gp.SparseGP
@@ -16,7 +16,7 @@ nodes:
       warm_lr: 0.02
   slide:                         # puck b_k -> b_{k + model_stride} (free sliding), both pucks
     _target_: gpreps.models.graph.GPNode
-    warm_start: false           # from scratch; warm starts tried: hit rate >= 0.8 in 3/5 seeds vs 5/5 (results/update_speed.md)
+    warm_start: false           # from scratch: warm starts cost hit rate (docs/design/hockey.md)
     refit_every: 10             # with warm_start: every 10th fit also from scratch
     delta: true                  # learn the change
     max_points: 1000
@@ -30,7 +30,7 @@ nodes:
       warm_lr: 0.02
   collision:                     # shooter velocity relative to the target (contact frame: n, t)
     _target_: gpreps.models.graph.GPNode   # -> both velocities after the contact (n, t each)
-    warm_start: false           # from scratch; warm starts tried: hit rate >= 0.8 in 3/5 seeds vs 5/5 (results/update_speed.md)
+    warm_start: false           # from scratch: warm starts cost hit rate (docs/design/hockey.md)
     refit_every: 10             # with warm_start: every 10th fit also from scratch
     gp:
       _target_: gpreps.models.gp.SparseGP
