@@ -109,6 +109,32 @@ class Episode:
             raise StoreError(f"{source} is a malformed episode: {e!r}") from e
 
 
+def roundoff_rtol(*ts: torch.Tensor) -> float:
+    """Round-off tolerance of the least precise of ``ts`` (1e-6 in float64, 1e-3 below)."""
+    low = any(t.is_floating_point() and torch.finfo(t.dtype).bits <= 32 for t in ts)
+    return 1e-3 if low else 1e-6
+
+
+def tensor_difference(a: torch.Tensor, b: torch.Tensor) -> str | None:
+    """None if ``a`` and ``b`` agree (shape, values up to round-off, nan where nan), else why."""
+    if tuple(a.shape) != tuple(b.shape):
+        return f"shape {tuple(a.shape)} != {tuple(b.shape)}"
+    if a.numel() == 0:
+        return None
+    rtol = roundoff_rtol(a, b)
+    a, b = a.detach().to(torch.float64), b.detach().to(torch.float64)
+    finite = torch.isfinite(a) & torch.isfinite(b)
+    same_special = (a == b) | (torch.isnan(a) & torch.isnan(b))
+    scale = float(b[finite].abs().max()) if bool(finite.any()) else 1.0
+    tol = rtol * (1.0 + scale)
+    bad = ~(same_special | (finite & ((a - b).abs() <= tol)))
+    if not bool(bad.any()):
+        return None
+    i = tuple(int(j) for j in torch.nonzero(bad)[0])
+    n = f"{int(bad.sum())} of {bad.numel()} entries differ"
+    return f"{n}, e.g. at {i}: {float(a[i])!r} != {float(b[i])!r}"
+
+
 def stack_outcomes(episodes: list[Episode]) -> dict[str, torch.Tensor]:
     """Stack the episodes' outcome dicts into one batched dict ``(N, ...)``."""
     keys = episodes[0].outcome.keys()

@@ -54,6 +54,7 @@ from gpreps.data import (
     atomic_write,
     safe_torch_load,
     set_aside,
+    tensor_difference,
 )
 from gpreps.errors import ConfigError, ShapeError, StoreError, check_positive
 from gpreps.interfaces import LOGGER_METHODS, Learner, Logger, SampleSource
@@ -649,20 +650,14 @@ class Trainer:
         one, _ = self.task.execute(context, omega, gen)
         name = type(self.task).__name__
         for field, v in outcome.items():
-            got, alone = v[-1].detach(), one.get(field)
-            if alone is None:
-                detail = "missing from execute's outcome"
-            elif tuple(alone.shape) != tuple(got.shape):
-                detail = f"shape {tuple(alone.shape)} alone, {tuple(got.shape)} in the batch"
-            else:
-                a, b = alone.detach().to(torch.float64), got.to(torch.float64)
-                low = any(t.is_floating_point() and t.dtype != torch.float64 for t in (alone, got))
-                scale = float(b.abs().nan_to_num(0.0, 0.0, 0.0).max()) if b.numel() else 0.0
-                ok = (a - b).abs() <= (1e-3 if low else 1e-6) * (1.0 + scale)
-                ok |= (a == b) | (a.isnan() & b.isnan())
-                if bool(ok.all()):
-                    continue
-                detail = f"{int((~ok).sum())} of {ok.numel()} entries differ"
+            alone = one.get(field)
+            detail = (
+                "missing from execute's outcome"
+                if alone is None
+                else tensor_difference(alone, v[-1])
+            )
+            if detail is None:
+                continue
             raise ConfigError(
                 f"{name}.batch_execution is True, but its batch differs from its items: "
                 f"outcome field {field!r} of the first batch's last episode run alone: {detail} "

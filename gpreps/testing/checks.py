@@ -102,6 +102,8 @@ from collections.abc import Callable, Mapping
 import torch
 
 from gpreps.data import Episode
+from gpreps.data import roundoff_rtol as _rtol
+from gpreps.data import tensor_difference as _diff
 from gpreps.models.graph import ForwardModelGraph, Node
 from gpreps.tasks.base import ModelBasedTask
 
@@ -191,32 +193,6 @@ def _task_call(what: str, fn: Callable, *args):
             "run repeats an uninterrupted one)"
         )
     return res
-
-
-def _rtol(*ts: torch.Tensor) -> float:
-    """Round-off tolerance of the least precise of ``ts`` (1e-6 in float64, 1e-3 below)."""
-    low = any(t.is_floating_point() and torch.finfo(t.dtype).bits <= 32 for t in ts)
-    return 1e-3 if low else 1e-6
-
-
-def _diff(a: torch.Tensor, b: torch.Tensor) -> str | None:
-    """None if ``a`` and ``b`` agree (shape, values up to round-off, nan where nan), else why."""
-    if tuple(a.shape) != tuple(b.shape):
-        return f"shape {tuple(a.shape)} != {tuple(b.shape)}"
-    if a.numel() == 0:
-        return None
-    rtol = _rtol(a, b)
-    a, b = a.detach().to(torch.float64), b.detach().to(torch.float64)
-    finite = torch.isfinite(a) & torch.isfinite(b)
-    same_special = (a == b) | (torch.isnan(a) & torch.isnan(b))
-    scale = float(b[finite].abs().max()) if bool(finite.any()) else 1.0
-    tol = rtol * (1.0 + scale)
-    bad = ~(same_special | (finite & ((a - b).abs() <= tol)))
-    if not bool(bad.any()):
-        return None
-    i = tuple(int(j) for j in torch.nonzero(bad)[0])
-    n = f"{int(bad.sum())} of {bad.numel()} entries differ"
-    return f"{n}, e.g. at {i}: {float(a[i])!r} != {float(b[i])!r}"
 
 
 def _same(a: torch.Tensor, b: torch.Tensor) -> bool:
