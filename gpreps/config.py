@@ -31,7 +31,7 @@ from pathlib import Path
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.errors import InstantiationException
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 
 from gpreps.data import atomic_write
@@ -292,6 +292,22 @@ def _current_targets(flat: dict) -> dict:
     }
 
 
+def _upgraded(old: dict) -> dict:
+    """A run's saved config with its task section as today's YAML would write it (the task
+    class's :meth:`~gpreps.tasks.base.Task.upgrade_saved_config`); unchanged where the task's
+    class cannot be imported (the guard then shows the differences as they are)."""
+    task = old.get("task")
+    target = task.get("_target_") if isinstance(task, dict) else None
+    if not isinstance(target, str):
+        return old
+    try:
+        cls = get_class(target)
+    except Exception:
+        return old
+    upgrade = getattr(cls, "upgrade_saved_config", None)
+    return {**old, "task": upgrade(task)} if upgrade is not None else old
+
+
 def config_differences(old: dict, new: dict) -> tuple[dict, dict]:
     """``(refused, allowed)``: ``{key: (old, new)}`` of the keys whose value differs between two
     resolved configs, split by :data:`SAFE_TO_CHANGE` (a ``_target_`` that only moved,
@@ -325,6 +341,7 @@ def guard_resume(cfg: DictConfig, run_dir: str | Path) -> dict:
         old = OmegaConf.to_container(OmegaConf.load(path), resolve=True)
     except Exception as e:
         raise ConfigError(f"{path} cannot be read ({one_line(e)}); use a new run directory") from e
+    old = _upgraded(old)
     refused, allowed = config_differences(old, OmegaConf.to_container(cfg, resolve=True))
     if refused:
         rank = {"seed": 0, "task": 1, "algorithm": 2, "model": 3, "trainer": 4}

@@ -23,17 +23,17 @@ Layout (world frame: z up, the robot's base at the origin on the floor ``z = 0``
   ``-puck_friction * m g v / |v|`` (a puck slower than ``puck_friction g dt`` is stopped), and
   a puck's horizontal moments of inertia are ``puck_tilt_inertia`` times a cylinder's. Both keep
   a struck puck flat and its path straight: with PyBullet's own floor friction and the true
-  inertia, a racket contact at the rim (GJK picks one point of the line contact) tipped the
-  puck by up to 0.43 rad, and with a large inertia alone the friction of the four floor contact
-  points (an arbitrary pressure distribution) made it spin and curve. Spin decays with
-  ``puck_angular_damping`` (1/s).
+  inertia, a racket contact at the rim (GJK picks one point of the line contact) tips the
+  puck, and with a large inertia alone the friction of the four floor contact points (an
+  arbitrary pressure distribution) makes it spin and curve (measured in docs/design/hockey.md).
+  Spin decays with ``puck_angular_damping`` (1/s).
 
 Simulation: DIRECT mode (no rendering), fixed ``time_step`` and ``solver_iterations`` (no
 early exit on the residual), sleeping disabled. Contacts have no penetration push-out
 (``contactERP = 0``) and the racket and pucks no speculative contacts (contact processing
 threshold 0): so an impact's impulse is the restitution law's, the same whatever the depth at
-which the time step found it (with PyBullet's defaults the shooter's speed jumped by up to 10%
-with the sub-step phase of the hit, and the travel of the target by 40%).
+which the time step found it (with PyBullet's defaults the shooter's speed and the target's
+travel depend on the sub-step phase of the hit: docs/design/hockey.md).
 
 Reset: everything is loaded once and settles for ``settle_steps`` time steps (the arm holding
 ``q_start``, the pucks sinking into their contact margin); :meth:`HockeyScene.run` restores

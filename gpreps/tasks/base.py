@@ -250,6 +250,14 @@ class Task(ABC):
         warning."""
         return None
 
+    @classmethod
+    def upgrade_saved_config(cls, task_config: dict) -> dict:
+        """A run's saved task config (its ``.hydra/config.yaml``'s ``task``, a plain dict) as
+        today's YAML would write it: a task whose arguments moved translates the old ones here,
+        so that the resume guard (:func:`gpreps.config.guard_resume`) compares like with like.
+        Default: unchanged."""
+        return task_config
+
 
 class ModelBasedTask(Task):
     """A task whose forward model GPREPS learns in parts: the named nodes of a

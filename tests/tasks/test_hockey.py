@@ -116,6 +116,31 @@ def test_an_old_run_config_with_the_scene_at_the_task_level_builds_the_same_task
         old.scene.close()
 
 
+def test_an_old_run_resumes_with_todays_config_and_other_settings_are_still_refused(tmp_path):
+    """The resume guard reads an old run's flat scene constants as today's scene: node
+    (HockeyTask.upgrade_saved_config): a run started before it resumes with today's
+    conf/task/hockey.yaml, and a scene constant that differs is still refused, by its new key."""
+    from omegaconf import OmegaConf
+
+    from gpreps.config import guard_resume, run_config_path
+    from tests.helpers import compose_config
+
+    overrides = ["task=hockey", "algorithm=gpreps", "logger=none"]
+    new = compose_config(overrides)
+    old = OmegaConf.to_container(new, resolve=True)
+    old["task"] = OmegaConf.to_container(OmegaConf.load(OLD_RUN_CONFIG).task)
+    assert "scene" not in old["task"] and old["task"]["substeps"] == 2
+    run_config_path(tmp_path).parent.mkdir(parents=True)
+    run_config_path(tmp_path).write_text(OmegaConf.to_yaml(old))
+    assert guard_resume(new, tmp_path) == {}
+    other = compose_config([*overrides, "task.scene.puck_mass=0.2"])
+    with pytest.raises(ConfigError, match=r"task\.scene\.puck_mass \(0\.17 -> 0\.2\)"):
+        guard_resume(other, tmp_path)
+    finer = compose_config([*overrides, "task.scene.record_every=4"])
+    with pytest.raises(ConfigError, match=r"task\.scene\.record_every \(2 -> 4\)"):
+        guard_resume(finer, tmp_path)
+
+
 def test_the_scene_node_and_flat_scene_constants_are_refused_together_or_unknown():
     with pytest.raises(ConfigError, match=r"both given; give them under scene: only"):
         HockeyTask(scene=HockeyScene(), puck_radius=0.05)

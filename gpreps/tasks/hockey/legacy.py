@@ -3,7 +3,9 @@
 Their ``.hydra/config.yaml`` holds the scene's constants, ``control_dt`` and ``substeps`` at the
 task level. :class:`~gpreps.tasks.hockey.HockeyTask` passes such keys here, which builds the
 scene as the old task did, with a FutureWarning, so that ``gpreps-eval`` still evaluates those
-runs. Deprecated: a new config gives them under ``scene:`` (``conf/task/hockey.yaml``).
+runs, and :func:`nest_flat_scene` rewrites such a saved config as today's, so that the resume
+guard (:func:`gpreps.config.guard_resume`) lets the run continue with today's config.
+Deprecated: a new config gives them under ``scene:`` (``conf/task/hockey.yaml``).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from collections.abc import Mapping
 from gpreps.errors import ConfigError
 from gpreps.sim.hockey_scene import HockeyScene
 
-__all__ = ["FLAT_SCENE_KEYS", "scene_from_flat"]
+__all__ = ["FLAT_SCENE_KEYS", "nest_flat_scene", "scene_from_flat"]
 
 
 #: the scene's constants as a run's config held them at the task level before the ``scene:``
@@ -50,6 +52,30 @@ FLAT_SCENE_KEYS = (
     "settle_steps",
     "handoff_clearance",
 )
+
+
+#: the ``_target_`` of the ``scene:`` node that :func:`nest_flat_scene` writes
+SCENE_TARGET = "gpreps.sim.hockey_scene.HockeyScene"
+
+
+def nest_flat_scene(task: Mapping) -> dict:
+    """A saved hockey task config (a plain mapping, e.g. the ``task`` of a run's
+    ``.hydra/config.yaml``) as today's config writes it: the scene's constants at the task level
+    (:data:`FLAT_SCENE_KEYS`) moved under ``scene:`` with its ``_target_``, ``control_dt`` and
+    ``substeps`` as ``time_step = control_dt / substeps`` and ``record_every = substeps`` (how
+    :func:`scene_from_flat` builds it). A config without such keys comes back unchanged."""
+    out = dict(task)
+    flat = {k: out.pop(k) for k in FLAT_SCENE_KEYS if k in out}
+    if not flat or "scene" in out:
+        return dict(task)
+    control_dt, substeps = flat.pop("control_dt", 0.01), flat.pop("substeps", 2)
+    try:
+        flat["time_step"] = float(control_dt) / int(substeps)
+        flat["record_every"] = int(substeps)
+    except (TypeError, ValueError, ZeroDivisionError):
+        return dict(task)  # not translatable: the guard shows the difference as it is
+    out["scene"] = {"_target_": SCENE_TARGET, **flat}
+    return out
 
 
 def scene_from_flat(flat: Mapping, scene: HockeyScene | None = None) -> HockeyScene:

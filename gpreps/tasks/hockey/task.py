@@ -74,7 +74,7 @@ from gpreps.sim.hockey_scene import HockeyScene
 from gpreps.tasks.base import ModelBasedTask, Outcome
 from gpreps.tasks.hockey.demo import Demonstration
 from gpreps.tasks.hockey.forward_model import HockeyForwardModel, first_contact, state_after_travel
-from gpreps.tasks.hockey.legacy import scene_from_flat
+from gpreps.tasks.hockey.legacy import nest_flat_scene, scene_from_flat
 
 __all__ = ["CONTEXT_SHAPES", "HockeyTask", "hermite_upsample"]
 
@@ -298,6 +298,13 @@ class HockeyTask(ModelBasedTask):
         self.tracking = tracking_options(tracking)
         if self.tracking["enabled"] and self.tracking["noise"] > 0:
             self.batch_execution = False  # noisy: each episode draws its own noise
+
+    @classmethod
+    def upgrade_saved_config(cls, task_config: dict) -> dict:
+        """A saved config from before the ``scene:`` node with its scene nested as today's
+        (:func:`~gpreps.tasks.hockey.legacy.nest_flat_scene`): such a run resumes with today's
+        ``conf/task/hockey.yaml`` where the constants are the same."""
+        return nest_flat_scene(task_config)
 
     # -- sizes -------------------------------------------------------------------------
     @property
