@@ -1,0 +1,63 @@
+"""experiments/hockey_distributions.py on hand-made hockey run directories."""
+
+import csv
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+spec = importlib.util.spec_from_file_location(
+    "hockey_distributions", ROOT / "experiments" / "hockey_distributions.py"
+)
+hd = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(hd)
+
+KEYS = ("eval", "eval_disc", "eval_journal")
+
+
+def run(tmp_path: Path, name: str, shape: str, seed: int, evals: dict[int, tuple]) -> Path:
+    """A run directory whose metrics.csv has an update row without evaluation between the
+    evaluated ones (evals: episode -> (grid, disc, journal) errors; hit rates 1 - error)."""
+    d = tmp_path / name
+    (d / ".hydra").mkdir(parents=True)
+    (d / ".hydra" / "config.yaml").write_text(f"seed: {seed}\ntask:\n  context_shape: {shape}\n")
+    rows = []
+    for ep, errors in evals.items():
+        rows.append({"episode": ep - 1, **{f"{k}_error": "" for k in KEYS}})
+        rows[-1].update({f"{k}_hit_rate": "" for k in KEYS})
+        rows.append({"episode": ep})
+        for k, e in zip(KEYS, errors):
+            rows[-1].update({f"{k}_error": e, f"{k}_hit_rate": 1 - e})
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[1]))
+        w.writeheader()
+        w.writerows(rows)
+    return d
+
+
+def test_rows_at_an_episode_groups_and_targets(tmp_path, capsys):
+    a = run(tmp_path, "a", "disc", 1, {10: (0.3, 0.2, 0.25), 100: (0.09, 0.04, 0.06)})
+    b = run(tmp_path, "b", "disc", 0, {10: (0.4, 0.3, 0.35), 100: (0.2, 0.06, 0.1)})
+    c = run(tmp_path, "c", "box", 0, {100: (0.1, 0.01, 0.02), 120: (0.5, 0.5, 0.5)})
+    rows = hd.main([str(a), str(b), str(c), "--episode", "100"])
+    assert [(r["shape"], r["seed"], r["episode"]) for r in rows] == [
+        ("box", 0, 100),
+        ("disc", 0, 100),
+        ("disc", 1, 100),
+    ]
+    assert rows[2]["eval_disc_error"] == pytest.approx(0.04)
+    assert rows[2]["eval_disc_hit_rate"] == pytest.approx(0.96)
+    out = capsys.readouterr().out
+    assert "| disc | 1 | 100 | 0.090 / 0.91 | 0.040 / 0.96 | 0.060 / 0.94 |" in out
+    # disc: the disc errors 0.06 and 0.04 -> mean 0.05, std 0.014; only seed 1 meets the target
+    assert "trained on disc, 2 runs: grid 0.145 +- 0.078 m" in out
+    assert "AAAI disc 0.050 +- 0.014 m" in out and "disc target met 1/2" in out
+    assert "trained on box, 1 runs" in out and "grid <= 0.10 m 1/1" in out
+    assert hd.main([str(c)])[0]["episode"] == 120  # without --episode: the last evaluation
+
+
+def test_a_run_without_an_evaluation_by_then_is_named(tmp_path):
+    c = run(tmp_path, "c", "box", 0, {100: (0.1, 0.01, 0.02)})
+    with pytest.raises(SystemExit, match="no evaluation in metrics.csv at or before episode 50"):
+        hd.main([str(c), "--episode", "50"])
