@@ -4,6 +4,7 @@ Run as::
 
     python -m gpreps.bench.update --task throwing --episodes 10,20,40 [--repeats 3] \\
         [--threads 1] [--set algorithm.source.num_samples=500 ...] [--json]
+    python -m gpreps.bench.update --task pendulum --algorithm pilco --episodes 16,20
 
 The store is realistic: ``max(--episodes)`` real episodes of the task's initial policy, seeded
 (``--seed``), run and stored by the :class:`~gpreps.trainer.Trainer` as in a run. For each
@@ -14,7 +15,8 @@ of every node, M contexts and omegas, the rollout, the reward) and ``learner.upd
 dual, the policy's weighted fit). Each repeat starts from a fresh source (built from the same
 config) and the same store; medians over ``--repeats``.
 
-The config is the one ``gpreps-train task=<task> algorithm=gpreps`` composes; ``--set``
+The config is the one ``gpreps-train task=<task> algorithm=<--algorithm, default gpreps>``
+composes; ``--set``
 takes Hydra overrides of it, e.g. ``model.nodes.dynamics.gp.shared_kernel=true`` or
 ``algorithm.source.warm_start=false`` (the fits from scratch, as before warm starts existed).
 ``--compare KEY=VALUE`` times a second variant of every update, interleaved with the first
@@ -25,7 +27,10 @@ Printed: per store size the median seconds of the update and its split (``fit_<n
 rollout's own split (``rollout.<node>_s``: the seconds in each node's sampling,
 ``rollout.task_s``: the task's per-step work around them, e.g. controller and inverse dynamics),
 with the torch thread count and the machine's load average (a benchmark on a busy machine says
-so).
+so). For PILCO (``--algorithm pilco``): ``fit_s`` (the dynamics GP's evidence), the policy
+optimisation's ``cost_forward_s`` (the moment-matching predictions of the expected cost) and
+``cost_backward_s`` (their gradients), the L-BFGS rest in ``other_s``; ``cost_evaluations``
+beside it.
 """
 
 from __future__ import annotations
@@ -48,8 +53,9 @@ from gpreps.errors import ConfigError
 __all__ = ["build", "main", "time_update"]
 
 
-def compose(task: str, overrides: Sequence[str] = ()):
-    """The config of ``gpreps-train task=<task> algorithm=gpreps <overrides>``, logger none."""
+def compose(task: str, overrides: Sequence[str] = (), algorithm: str = "gpreps"):
+    """The config of ``gpreps-train task=<task> algorithm=<algorithm> <overrides>``, logger
+    none."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
@@ -58,7 +64,7 @@ def compose(task: str, overrides: Sequence[str] = ()):
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
         return hydra_compose(
             "config",
-            overrides=[f"task={task}", "algorithm=gpreps", "logger=none", *overrides],
+            overrides=[f"task={task}", f"algorithm={algorithm}", "logger=none", *overrides],
         )
 
 
@@ -99,12 +105,21 @@ def time_update(cfg, trainer, episodes: int, seed: int = 0) -> dict[str, float]:
     stats = trainer.learner.update(policy, c, w, r, model=samples.model)
     t2 = time.perf_counter()
     info = {**samples.info, **stats}
-    out = {k: float(v) for k, v in info.items() if k.endswith("_s") and k != "fit_s"}
+    node_fits = any(k.startswith("fit_") and k != "fit_s" for k in info)
+    out = {k: float(v) for k, v in info.items() if k.endswith("_s")}
+    if node_fits:  # fit_s is the sum of the nodes' fit_<node>_s
+        out.pop("fit_s", None)
     out.pop("sample_s", None)
+    if "opt_s" in out and "cost_forward_s" in out:  # PILCO: opt_s = forward + backward + rest
+        out.pop("opt_s")
+    if "cost_evaluations" in info:
+        evaluations = float(info["cost_evaluations"])
     out["draw_s"] = t1 - t0
     out["update_s"] = t2 - t0
     parts = [v for k, v in out.items() if k not in ("draw_s", "update_s")]  # no rollout.*
     out["other_s"] = out["update_s"] - sum(parts)
+    if "cost_evaluations" in info:
+        out["cost_evaluations"] = evaluations
     if node_s and "rollout_s" in out:  # the rollout's own split: each node's sampling, the rest
         for name, s in node_s.items():
             out[f"rollout.{name}_s"] = s
@@ -147,6 +162,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Time one full GPREPS update (fit, rollout, reward, REPS) with its split.",
     )
     p.add_argument("--task", default="throwing", help="a task with a conf/model/<task>.yaml")
+    p.add_argument(
+        "--algorithm", default="gpreps", help="gpreps (or its variants) or pilco (task=pendulum)"
+    )
     p.add_argument("--episodes", default="10,20,40", help="store sizes E, comma-separated")
     p.add_argument("--repeats", type=int, default=3, help="timed repeats per size (median)")
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
@@ -182,7 +200,9 @@ def _sizes(text: str) -> list[int]:
 def _fmt(row: dict[str, float]) -> str:
     lead = ("update_s", "draw_s")
     keys = [k for k in lead if k in row] + sorted(k for k in row if k not in lead)
-    return "  ".join(f"{k[:-2]} {row[k]:.3f}" for k in keys)
+    return "  ".join(
+        f"{k[:-2]} {row[k]:.3f}" if k.endswith("_s") else f"{k} {row[k]:g}" for k in keys
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> dict[str, object]:
@@ -194,12 +214,21 @@ def main(argv: Sequence[str] | None = None) -> dict[str, object]:
     variants = {"base": list(args.set)}
     if args.compare:
         variants["compare"] = [*args.set, *args.compare]
-    cfgs = {name: compose(args.task, [f"seed={args.seed}", *o]) for name, o in variants.items()}
+    cfgs = {
+        name: compose(args.task, [f"seed={args.seed}", *o], args.algorithm)
+        for name, o in variants.items()
+    }
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    source = cfgs["base"].algorithm.source
+    sizes_text = (
+        f"M = {source.num_samples}, L = {source.num_trajectories}"
+        if "num_samples" in source
+        else f"GP points <= {source.get('max_points')}"
+    )
     head = (
-        f"gpreps.bench.update: task {args.task}, M = {cfgs['base'].algorithm.source.num_samples}, "
-        f"L = {cfgs['base'].algorithm.source.num_trajectories}, torch threads "
-        f"{torch.get_num_threads()}, load average {load:.2f}, repeats {args.repeats}"
+        f"gpreps.bench.update: task {args.task}, algorithm {args.algorithm}, {sizes_text}, "
+        f"torch threads {torch.get_num_threads()}, load average {load:.2f}, repeats "
+        f"{args.repeats}"
     )
     print(head, flush=True)
     for name, o in variants.items():

@@ -94,21 +94,27 @@ class PILCO:
         )
         best = {"cost": float("inf"), "theta": start.clone()}
         evaluations = [0]
+        seconds = {"cost_forward_s": 0.0, "cost_backward_s": 0.0}  # the optimiser's split
 
         def closure():
             opt.zero_grad()
             evaluations[0] += 1
             theta = start + scale * z
+            t = time.perf_counter()
             try:
                 cost = model.expected_cost(theta, self.cost)
             except (NonFiniteError, torch.linalg.LinAlgError):  # a step into a diverging
                 cost = None  # prediction (the state covariance lost positive definiteness)
+            finally:
+                seconds["cost_forward_s"] += time.perf_counter() - t
             if cost is None or not bool(torch.isfinite(cost)):
                 z.grad = torch.zeros_like(z)
                 return torch.tensor(float("inf"), dtype=torch.float64)
             if float(cost.detach()) < best["cost"]:
                 best.update(cost=float(cost.detach()), theta=theta.detach().clone())
+            t = time.perf_counter()
             cost.backward()
+            seconds["cost_backward_s"] += time.perf_counter() - t
             return cost.detach()
 
         with torch.no_grad():
@@ -140,6 +146,7 @@ class PILCO:
             "predicted_cost": best["cost"],
             "omega_step": step,
             "cost_evaluations": float(evaluations[0]),
+            **seconds,
             "opt_s": time.perf_counter() - t0,
         }
 

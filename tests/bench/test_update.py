@@ -52,3 +52,36 @@ def test_update_benchmark_times_the_split_of_one_update(capsys):
 def test_bad_store_sizes_are_named(sizes):
     with pytest.raises(ConfigError, match="--episodes"):
         main(["--task", "cannon", "--episodes", sizes])
+
+
+def test_pilco_update_split_into_fit_and_the_optimisers_forward_and_backward(capsys):
+    out = main(
+        [
+            "--task",
+            "pendulum",
+            "--algorithm",
+            "pilco",
+            "--episodes",
+            "3",
+            "--repeats",
+            "1",
+            "--set",
+            "task.duration=0.5",
+            "--set",
+            "algorithm.initial_episodes=2",
+            "--set",
+            "algorithm.learner.iterations=2",
+            "--set",
+            "algorithm.source.max_points=20",
+            "--set",
+            "algorithm.source.iterations=3",
+        ]  # fmt: skip
+    )
+    row = out["sizes"][3]["base"]
+    for key in ("update_s", "draw_s", "fit_s", "cost_forward_s", "cost_backward_s"):
+        assert row[key] > 0, key
+    parts = row["fit_s"] + row["cost_forward_s"] + row["cost_backward_s"] + row["other_s"]
+    assert parts == pytest.approx(row["update_s"])
+    assert row["cost_evaluations"] >= 2 and row["cost_evaluations"] == int(row["cost_evaluations"])
+    text = capsys.readouterr().out
+    assert "algorithm pilco, GP points <= 20" in text and "cost_evaluations " in text
