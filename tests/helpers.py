@@ -8,12 +8,15 @@ and gpreps-train run in the test process.
   randomness from one generator seeded with ``seed``;
 - :func:`train_in_process`: ``gpreps-train ARGS`` as :func:`gpreps.cli.train` runs it, in this
   process, with what the process keeps of a run (Hydra's logging, the torch thread count, the
-  working directory, ``sys.argv``) restored after, for the tests of a command line's errors; the
-  tests of what only a real process shows (the console scripts, a sweep, kills) run it as one.
+  working directory, ``sys.argv``) restored after, for the tests of a command line's errors and
+  the runs that tests only read or resume; the tests of what only a real process shows (the
+  console scripts, a sweep, kills, an exit status) run it as one.
 """
 
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
 import os
 import subprocess
@@ -67,10 +70,26 @@ def rollouts(task, n: int, seed: int = 0, contexts=None, simulator_noise: bool =
 def train_in_process(capsys, *args: str, cwd: str | Path | None = None):
     """``gpreps-train ARGS`` (:func:`gpreps.cli.train`) in this process, in ``cwd`` if given:
     a :class:`subprocess.CompletedProcess` with its exit status (that of its ``SystemExit``, 0
-    if it returns) and what it printed (read through ``capsys``, which is emptied first)."""
+    if it returns) and what it printed (read through ``capsys``, which is emptied first; with
+    ``capsys=None``, as in a module-scoped fixture, through ``sys.stdout`` and ``sys.stderr``
+    redirected for the call)."""
+    if capsys is None:
+        out, err = io.StringIO(), io.StringIO()
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            done = _train_in_process(args, cwd)
+        return subprocess.CompletedProcess(
+            done.args, done.returncode, out.getvalue(), err.getvalue()
+        )
+    capsys.readouterr()
+    done = _train_in_process(args, cwd)
+    out = capsys.readouterr()
+    return subprocess.CompletedProcess(done.args, done.returncode, out.out, out.err)
+
+
+def _train_in_process(args, cwd) -> subprocess.CompletedProcess:
+    """:func:`train_in_process` without reading what it printed."""
     from gpreps import cli
 
-    capsys.readouterr()
     root = logging.getLogger()
     handlers, level = list(root.handlers), root.level
     argv, old_cwd, threads = list(sys.argv), os.getcwd(), torch.get_num_threads()
@@ -95,5 +114,4 @@ def train_in_process(capsys, *args: str, cwd: str | Path | None = None):
                 h.close()
         root.handlers[:] = handlers
         root.setLevel(level)
-    out = capsys.readouterr()
-    return subprocess.CompletedProcess(["gpreps-train", *args], code, out.out, out.err)
+    return subprocess.CompletedProcess(["gpreps-train", *args], code)

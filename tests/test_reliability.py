@@ -1,5 +1,5 @@
 """The run directory's guarantees and the one-line errors, through the shell entry points
-(gpreps-train's runs and sweep as subprocesses, its refusals and gpreps-eval in this process).
+(gpreps-train's sweep as a subprocess, its runs, refusals and gpreps-eval in this process).
 
 * a resume with settings that define another run is refused before anything is written;
 * a resume with safe changes (a larger budget, threads, progress, logger) goes on and is
@@ -42,7 +42,7 @@ def digest(folder: Path) -> dict[str, str]:
 @pytest.fixture(scope="module")
 def cannon_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("rel") / "run"
-    out = run([*TRAIN, *BASE, "trainer.max_episodes=20", f"hydra.run.dir={d}"])
+    out = train_in_process(None, *BASE, "trainer.max_episodes=20", f"hydra.run.dir={d}")
     assert out.returncode == 0, out.stderr
     return d
 
@@ -74,19 +74,18 @@ def test_a_resume_with_other_settings_is_refused_and_touches_nothing(
     )
 
 
-def test_a_resume_with_safe_changes_goes_on_and_is_recorded(tmp_path):
+def test_a_resume_with_safe_changes_goes_on_and_is_recorded(tmp_path, capsys):
     d = tmp_path / "run"
-    assert run([*TRAIN, *BASE, "trainer.max_episodes=40", f"hydra.run.dir={d}"]).returncode == 0
+    out = train_in_process(capsys, *BASE, "trainer.max_episodes=40", f"hydra.run.dir={d}")
+    assert out.returncode == 0, out.stderr
     config = (d / ".hydra" / "config.yaml").read_text()
-    out = run(
-        [
-            *TRAIN,
-            *BASE,
-            "trainer.max_episodes=60",
-            "trainer.num_threads=2",
-            "logger=tensorboard",
-            f"hydra.run.dir={d}",
-        ]
+    out = train_in_process(
+        capsys,
+        *BASE,
+        "trainer.max_episodes=60",
+        "trainer.num_threads=2",
+        "logger=tensorboard",
+        f"hydra.run.dir={d}",
     )
     assert out.returncode == 0, out.stderr
     assert "after 60 real episodes" in out.stdout
