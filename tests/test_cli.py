@@ -1,7 +1,7 @@
-"""The shell entry points. gpreps-train runs as a user would start it (a subprocess) for the
-run the eval tests read and for one refused run (the real exit status); its other refusals of
-bad input run in this process (:func:`tests.helpers.train_in_process`: the same
-``gpreps.cli.train``, its exit status and stderr). gpreps-eval runs in this process."""
+"""The shell entry points. gpreps-train runs as a user would start it (a subprocess) for one
+refused run (the real exit status); the run the eval tests read and its other refusals of bad
+input run in this process (:func:`tests.helpers.train_in_process`: the same
+``gpreps.cli.train``, its exit status, stdout and stderr). gpreps-eval runs in this process."""
 
 import csv
 import subprocess
@@ -19,18 +19,13 @@ TRAIN = [sys.executable, "-m", "gpreps.cli"]
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     d = tmp_path_factory.mktemp("cli") / "run"
-    out = subprocess.run(
-        [
-            *TRAIN,
-            "task=cannon",
-            "algorithm=reps",
-            "trainer.max_episodes=40",
-            "trainer.progress=false",
-            f"hydra.run.dir={d}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=300,
+    out = train_in_process(
+        None,
+        "task=cannon",
+        "algorithm=reps",
+        "trainer.max_episodes=40",
+        "trainer.progress=false",
+        f"hydra.run.dir={d}",
     )
     assert out.returncode == 0, out.stderr
     assert "gpreps: after 40 real episodes" in out.stdout

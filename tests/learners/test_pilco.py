@@ -8,8 +8,6 @@ The moment matching itself is tested in tests/models/test_moment_matching.py.
 from __future__ import annotations
 
 import csv
-import subprocess
-import sys
 
 import pytest
 import torch
@@ -21,7 +19,7 @@ from gpreps.models.moment_matching import SEGP
 from gpreps.sources.pilco import PilcoDynamics, PilcoModel, check_task
 from gpreps.tasks.cannon import CannonTask
 from gpreps.tasks.pendulum import PendulumTask
-from tests.helpers import rollouts
+from tests.helpers import rollouts, train_in_process
 
 DT = torch.float64
 
@@ -142,27 +140,21 @@ def test_model_predicts_the_start_distribution_first(fitted):
     assert isinstance(model, PilcoModel) and isinstance(model.gp, SEGP)
 
 
-def test_train_pilco_through_the_cli(tmp_path):
+def test_train_pilco_through_the_cli(tmp_path, capsys):
+    """gpreps-train (in this process: :func:`tests.helpers.train_in_process`) on PILCO."""
     d = tmp_path / "run"
-    out = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "gpreps.cli",
-            "task=pendulum",
-            "algorithm=pilco",
-            "task.duration=0.5",
-            "trainer.max_episodes=4",
-            "algorithm.initial_episodes=2",
-            "algorithm.learner.iterations=3",
-            "algorithm.source.max_points=30",
-            "algorithm.source.iterations=10",
-            "trainer.progress=false",
-            f"hydra.run.dir={d}",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
+    out = train_in_process(
+        capsys,
+        "task=pendulum",
+        "algorithm=pilco",
+        "task.duration=0.5",
+        "trainer.max_episodes=4",
+        "algorithm.initial_episodes=2",
+        "algorithm.learner.iterations=3",
+        "algorithm.source.max_points=30",
+        "algorithm.source.iterations=10",
+        "trainer.progress=false",
+        f"hydra.run.dir={d}",
     )
     assert out.returncode == 0, out.stderr
     rows = list(csv.DictReader(open(d / "metrics.csv")))
