@@ -20,7 +20,6 @@ from gpreps.config import CONF_DIR
 from gpreps.errors import ConfigError
 from gpreps.learners.reps import ContextualREPS
 from gpreps.tasks.pendulum import PendulumTask
-from gpreps.testing import check_task
 
 DT = torch.float64
 
@@ -107,12 +106,14 @@ def test_saturation_keeps_torques_within_the_limits(kind):
     torch.testing.assert_close(t.saturate(small), small, rtol=1e-6, atol=0)
 
 
-def test_the_context_is_empty_and_the_contract_holds(task):
+def test_the_context_is_empty_and_the_contract_holds(task, short_pendulum_contract):
     assert task.context_dim == 0 and task.omega_dim == 32
     assert tuple(task.eval_contexts().shape) == (20, 0)
     assert tuple(task.sample_contexts(5).shape) == (5, 0)
-    # gpreps.testing: shapes, batching, seeds, node data, rollout (a short episode: it is fast)
-    check_task(PendulumTask(duration=0.5), samples=8)
+    # gpreps.testing: shapes, batching, seeds, node data, rollout (a short episode: it is fast);
+    # check_task(PendulumTask(duration=0.5), samples=8) raises on a broken contract
+    report, _ = short_pendulum_contract
+    assert "node_data + rollout replay" in report
 
 
 def test_offset_adds_four_parameters():

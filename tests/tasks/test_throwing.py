@@ -38,8 +38,11 @@ def static_outcome(task, q_pose, steps=None):
     return {"q": q, "qd": zeros, "u": u, "ball": ball, "release": torch.tensor(1.0)}
 
 
-def test_task_contract(task):
-    check_task(task, batch=2)
+def test_task_contract():
+    """gpreps.testing's contract with one RK4 step per control period: the same simulator, nodes
+    and rollout code, a third of the integration (the shipped constants: the slow case of
+    tests/testing/test_planted_bugs.py)."""
+    check_task(ThrowingTask(substeps=1), batch=2)
 
 
 def test_balance_penalty_zero_when_standing_upright(task):
@@ -187,6 +190,7 @@ def test_gpreps_smoke_run_on_throwing(tmp_path):
     cfg = compose_config(
         [
             "task=throwing",
+            "task.substeps=1",  # one RK4 step per control period: the same code, less time
             "algorithm=gpreps",
             "logger=none",
             "trainer.progress=false",
@@ -331,6 +335,7 @@ def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
     small_gp = "{num_inducing: 8, approximation: fitc, iterations: 5}"
     overrides = [
         "task=throwing",
+        "task.substeps=1",
         "algorithm=gpreps",
         "logger=none",
         "trainer.progress=false",
@@ -399,7 +404,8 @@ def test_release_noise_has_the_journals_std_and_comes_from_the_generator():
     """release_noise = alpha: the ball's state at release gets N(0, alpha^2 (7.5 cm, 7.5 cm,
     0.3 m/s, 0.3 m/s)^2) noise from the simulation's generator; the task is then no longer
     batch-executed (its episodes are not noise-free)."""
-    clean, noisy = ThrowingTask(), ThrowingTask(release_noise=0.5)
+    # one RK4 step per control period (the noise is added at release, whatever the integration)
+    clean, noisy = ThrowingTask(substeps=1), ThrowingTask(substeps=1, release_noise=0.5)
     assert clean.batch_execution and not noisy.batch_execution
     n = 400
     ctx = torch.zeros(n, 2, dtype=torch.float64) + torch.tensor([10.0, 2.0], dtype=torch.float64)

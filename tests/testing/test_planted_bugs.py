@@ -5,6 +5,7 @@ task, from its YAML."""
 
 from __future__ import annotations
 
+import re
 import warnings
 
 import numpy as np
@@ -413,12 +414,17 @@ def test_the_correct_cannon_passes_and_says_what_it_checked():
         assert report[promise] == "ok"
 
 
-def test_what_cannot_be_decided_is_said():
-    """The pendulum's rollout draws its start states: the replay cannot decide, and says so."""
-    from gpreps.tasks.pendulum import PendulumTask
-
-    with pytest.warns(ContractNotChecked, match="node_data \\+ rollout replay: not checked"):
-        report = check_task(PendulumTask(duration=0.5), samples=8)
+def test_what_cannot_be_decided_is_said(short_pendulum_contract):
+    """The pendulum's rollout draws its start states: the replay cannot decide, and says so
+    (``check_task(PendulumTask(duration=0.5), samples=8)``, run once for the session)."""
+    report, caught = short_pendulum_contract
+    said = [
+        w
+        for w in caught
+        if issubclass(w.category, ContractNotChecked)
+        and re.search("node_data \\+ rollout replay: not checked", str(w.message))
+    ]
+    assert said, [str(w.message) for w in caught]
     assert report["node_data + rollout replay"].startswith("not checked: the rollout draws")
 
 
@@ -427,7 +433,7 @@ def test_what_cannot_be_decided_is_said():
 #: with its learned parts as nodes (the strike ramp, the geometric contact, the tracked
 #: observation's noise), so its replay is off (reported as not checked). The cases over ~20 s
 #: are slow: throwing's check runs by default in tests/tasks/test_throwing.py (its YAML holds
-#: the code's defaults), the pendulum's with a short episode here.
+#: the code's defaults; there with one RK4 substep), the pendulum's with a short episode here.
 SHIPPED = [
     pytest.param("cannon", [], {}, id="cannon"),
     pytest.param("throwing", [], {"batch": 2}, id="throwing", marks=pytest.mark.slow),
