@@ -4,9 +4,11 @@ The user's folder is docs/own_task.md's example as written: every fenced code bl
 with ``# my_project/<path>`` is written to ``<tmp>/my_project/<path>`` (``my_task.py``,
 ``test_my_task.py``, ``conf/task/my_task.yaml``, ``conf/model/my_task.yaml``), so the page and
 the working code cannot part. Its own tests run under pytest from another directory; its folder
-is added with ``--config-dir conf`` and made importable with ``PYTHONPATH``; the console scripts
-run in subprocesses, so nothing of the test process (its sys.path, its cwd) helps. A user's
-mistakes end in one ``error:`` line, no traceback.
+is added with ``--config-dir conf`` and made importable with ``PYTHONPATH``; gpreps-eval and one
+mistake run as console scripts in subprocesses, so nothing of the test process (its sys.path,
+its cwd) helps; the two training runs and the other mistakes run gpreps-train in this process
+(:func:`tests.helpers.train_in_process`, in the user's folder, the folder on ``sys.path`` for the
+call only). A user's mistakes end in one ``error:`` line, no traceback.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import pytest
 from omegaconf import OmegaConf
 
 from gpreps.config import CONF_DIR
+from tests.helpers import train_in_process
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "own_task.md"
 #: a fenced block of the user's folder: its first line ``# my_project/<path>`` names the file
@@ -65,11 +68,20 @@ def user(tmp_path_factory) -> Path:
     return d
 
 
-def train(user: Path, *overrides: str) -> subprocess.CompletedProcess:
-    cmd = [_script("gpreps-train"), "--config-dir", "conf", *overrides]
-    return subprocess.run(
-        cmd, cwd=user, env=_env(user), capture_output=True, text=True, timeout=300
-    )
+def train(user: Path, *overrides: str, capsys=None) -> subprocess.CompletedProcess:
+    """``gpreps-train --config-dir conf OVERRIDES`` in ``user`` in this process, ``user`` on
+    ``sys.path`` as ``PYTHONPATH`` puts it; the user's modules are forgotten after."""
+    before = set(sys.modules)
+    sys.path.insert(0, str(user))
+    try:
+        return train_in_process(capsys, "--config-dir", "conf", *overrides, cwd=user)
+    finally:
+        sys.path.remove(str(user))
+        for name in set(sys.modules) - before:
+            if getattr(sys.modules[name], "__file__", None) and str(user) in str(
+                sys.modules[name].__file__
+            ):
+                del sys.modules[name]
 
 
 def assert_one_line_error(out: subprocess.CompletedProcess, prog: str, message: str) -> None:
@@ -163,7 +175,7 @@ def test_gpreps_eval_runs_the_users_task(reps_run, user, tmp_path):
     assert message in DOC.read_text()  # as the page's table says
 
 
-def test_gpreps_learns_the_users_model_yaml(user):
+def test_gpreps_learns_the_users_model_yaml(user, capsys):
     run = user / "outputs" / "gpreps"
     out = train(
         user,
@@ -174,6 +186,7 @@ def test_gpreps_learns_the_users_model_yaml(user):
         "algorithm.source.num_trajectories=5",
         *SMALL,
         f"hydra.run.dir={run}",
+        capsys=capsys,
     )
     assert out.returncode == 0, out.stderr
     assert "gpreps: after 12 real episodes" in out.stdout
@@ -193,22 +206,18 @@ MISTAKES = {
 }
 
 
-def test_a_users_mistake_is_one_line(user, tmp_path):
-    """Each mistake of MISTAKES (run side by side: each is a process start, no episode)."""
-    procs = {}
-    for name, (overrides, _) in MISTAKES.items():
-        cmd = [_script("gpreps-train"), "--config-dir", "conf", *overrides, *SMALL]
-        cmd.append(f"hydra.run.dir={tmp_path / name.replace(' ', '_')}")
-        procs[name] = subprocess.Popen(
-            cmd,
-            cwd=user,
-            env=_env(user),
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
+@pytest.mark.parametrize("name", list(MISTAKES))
+def test_a_users_mistake_is_one_line(user, tmp_path, capsys, name):
+    """Each mistake of MISTAKES, no episode; the unimportable task through the console script
+    (a process of its own, only the user's folder on PYTHONPATH), the others in this process."""
+    overrides, message = MISTAKES[name]
+    run = f"hydra.run.dir={tmp_path / 'run'}"
+    if name == "unimportable task":
+        cmd = [_script("gpreps-train"), "--config-dir", "conf", *overrides, *SMALL, run]
+        out = subprocess.run(
+            cmd, cwd=user, env=_env(user), capture_output=True, text=True, timeout=300
         )
-    for name, proc in procs.items():
-        stdout, stderr = proc.communicate(timeout=300)
-        out = subprocess.CompletedProcess(proc.args, proc.returncode, stdout, stderr)
-        assert_one_line_error(out, "gpreps", MISTAKES[name][1])
-        assert not (tmp_path / name.replace(" ", "_") / "episodes").exists(), name
+    else:
+        out = train(user, *overrides, *SMALL, run, capsys=capsys)
+    assert_one_line_error(out, "gpreps", message)
+    assert not (tmp_path / "run" / "episodes").exists(), name
