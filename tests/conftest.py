@@ -21,3 +21,17 @@ def short_pendulum_contract():
         warnings.simplefilter("always")
         report = check_task(PendulumTask(duration=0.5), samples=8)
     return report, list(caught)
+
+
+@pytest.fixture(autouse=True, scope="session")
+def _no_fsync_in_this_process():
+    """``os.fsync`` checks its file descriptor but does not wait for the disk in the test
+    process: what a power cut would lose cannot be tested here, and the episode store's fsyncs
+    (two per file written) were seconds of the suite. The atomic rename, the temporary files
+    and the kill tests (other processes, which fsync) are tested as they are."""
+    real = os.fsync
+    os.fsync = os.fstat
+    try:
+        yield
+    finally:
+        os.fsync = real
