@@ -488,22 +488,22 @@ def test_a_failing_final_figure_is_a_warning_and_the_run_ends_with_its_results(t
 
 
 def test_gpreps_resume_with_warm_started_models_continues_exactly(tmp_path):
-    """The forward models' warm-start state is checkpointed: a GPREPS run killed after 14
-    episodes and resumed gives the uninterrupted run's policies, bit for bit (warm fits, the
-    periodic fit from scratch, the held-out model errors after the resume)."""
+    """The forward models' warm-start state is checkpointed: a GPREPS run killed after 13
+    episodes (its fourth fit) and resumed gives the uninterrupted run's policies, bit for bit
+    (warm fits, the periodic fit from scratch, the held-out model errors after the resume)."""
     small = [
         "algorithm=gpreps",
         "algorithm.source.num_samples=40",
         "algorithm.source.num_trajectories=3",
-        "model.nodes.flight.gp.iterations=20",
-        "model.nodes.release.gp.iterations=20",
+        "model.nodes.flight.gp.iterations=10",
+        "model.nodes.release.gp.iterations=10",
         "model.nodes.flight.refit_every=3",
         "model.nodes.flight.max_points=300",
     ]
-    full = make(tmp_path, *small, "trainer.max_episodes=18", name="full")
+    full = make(tmp_path, *small, "trainer.max_episodes=16", name="full")
     full.run()
-    make(tmp_path, *small, "trainer.max_episodes=14", name="part").run()
-    resumed = make(tmp_path, *small, "trainer.max_episodes=18", name="part")
+    make(tmp_path, *small, "trainer.max_episodes=13", name="part").run()
+    resumed = make(tmp_path, *small, "trainer.max_episodes=16", name="part")
     assert resumed.source.graph.nodes["flight"].model is not None  # restored, not refitted
     resumed.run()
     a, b = full.metrics, resumed.metrics
@@ -511,6 +511,7 @@ def test_gpreps_resume_with_warm_started_models_continues_exactly(tmp_path):
     assert [r.get("fit_flight_warm") for r in a] == [r.get("fit_flight_warm") for r in b]
     assert [r.get("model_flight_error") for r in a] == [r.get("model_flight_error") for r in b]
     assert {r.get("fit_flight_warm") for r in a[2:]} == {0.0, 1.0}  # both kinds of fit ran
+    assert {r.get("fit_flight_warm") for r in a[5:]} == {0.0, 1.0}  # and after the resume
     for key, value in full.policy.state_dict().items():
         torch.testing.assert_close(resumed.policy.state_dict()[key], value, rtol=0, atol=0)
 
@@ -532,9 +533,9 @@ def test_model_updates_update_the_policy_several_times_per_draw(tmp_path, algori
 
     monkeypatch.setattr(ContextualREPS, "update", counting)
     small = (
-        ["model.nodes.release.gp.iterations=20", "model.nodes.flight.gp.iterations=20"]
+        ["model.nodes.release.gp.iterations=10", "model.nodes.flight.gp.iterations=10"]
         if algorithm == "gpreps"
-        else ["algorithm.source.gp.iterations=20"]
+        else ["algorithm.source.gp.iterations=10"]
     )
     common = [
         f"algorithm={algorithm}",
