@@ -146,32 +146,33 @@ def test_reps_trains_a_task_without_a_model_yaml(reps_run):
 def test_gpreps_eval_runs_the_users_task(reps_run, user, tmp_path):
     contexts = tmp_path / "contexts.csv"
     contexts.write_text("target\n0.7\n1.2\n")
-    out_csv = tmp_path / "out.csv"
-    out = subprocess.run(
-        [_script("gpreps-eval"), str(reps_run), "--contexts", str(contexts), "--out", str(out_csv)],
-        cwd=tmp_path,
-        env=_env(user),
-        capture_output=True,
-        text=True,
-        timeout=300,
+    out_csv, no_csv = tmp_path / "out.csv", tmp_path / "none.csv"
+    # with the user's folder on PYTHONPATH and without it (the task cannot be rebuilt: one
+    # line), side by side: each is a process start and one small evaluation
+    procs = [
+        subprocess.Popen(
+            [_script("gpreps-eval"), str(reps_run), "--contexts", str(contexts), "--out", str(o)],
+            cwd=tmp_path,
+            env=_env(pythonpath),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for o, pythonpath in ((out_csv, user), (no_csv, None))
+    ]
+    outputs = [p.communicate(timeout=300) for p in procs]
+    ran, refused = (
+        subprocess.CompletedProcess(p.args, p.returncode, *o) for p, o in zip(procs, outputs)
     )
-    assert out.returncode == 0, out.stderr
+    assert ran.returncode == 0, ran.stderr
     rows = list(csv.DictReader(open(out_csv)))
     assert [r["target"] for r in rows] == ["0.7", "1.2"]
-    # without the user's folder on PYTHONPATH, the task cannot be rebuilt: one line
-    out = subprocess.run(
-        [_script("gpreps-eval"), str(reps_run), "--contexts", str(contexts), "--out", str(out_csv)],
-        cwd=tmp_path,
-        env=_env(None),
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
+    assert not no_csv.exists()
     message = (
         "task._target_='my_task.MyTask' cannot be imported: "
         "No module named 'my_task' (is its module installed, or its folder on PYTHONPATH?)"
     )
-    assert_one_line_error(out, "gpreps-eval", message)
+    assert_one_line_error(refused, "gpreps-eval", message)
     assert message in DOC.read_text()  # as the page's table says
 
 
