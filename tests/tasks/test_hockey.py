@@ -32,11 +32,17 @@ OLD_RUN_CONFIG = (
 )
 
 
-def gp_graph():
+def gp_graph(iterations: int | None = None):
+    """conf/model/hockey.yaml's graph; ``iterations``: each node's GP fits with so many Adam
+    steps instead of the YAML's."""
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
-    return instantiate(OmegaConf.load(MODEL_YAML))
+    cfg = OmegaConf.load(MODEL_YAML)
+    if iterations is not None:
+        for node in cfg.nodes.values():
+            node.gp.iterations = iterations
+    return instantiate(cfg)
 
 
 @pytest.fixture(scope="module")
@@ -62,7 +68,8 @@ def test_task_contract(task):
 
 
 def test_task_contract_with_the_gp_graph(task):
-    check_task(task, batch=2, graph=gp_graph(), replay=False)
+    # the contract is the graph's shapes and data, not the fit's quality: 10 Adam steps a fit
+    check_task(task, batch=2, graph=gp_graph(iterations=10), replay=False)
 
 
 def test_yaml_holds_every_constant_with_the_code_defaults():
@@ -585,7 +592,7 @@ def test_hockey_experiments_compose(experiment, task_name, algorithms, max_episo
         assert run.task.tracking.enabled and run.algorithm.source.graph == run.model
 
 
-def test_the_disc_context_distribution_and_the_papers_evaluation_sets():
+def test_the_disc_context_distribution_and_the_papers_evaluation_sets(task):
     """context_shape: disc draws the target uniformly within 0.5 m of [2, 1] m (a quarter of
     the draws within half the radius) and d* uniformly over [0, 1]; eval_sets holds the AAAI
     disc and the journal's box, fixed, inside the context box; bad settings are refused."""
@@ -595,7 +602,7 @@ def test_the_disc_context_distribution_and_the_papers_evaluation_sets():
     assert float(r.max()) <= 0.5
     assert abs(float((r < 0.25).double().mean()) - 0.25) < 0.015  # area-uniform
     assert abs(float(c[:, 2].mean()) - 0.5) < 0.01 and float(c[:, 2].min()) >= 0.0
-    box = HockeyTask()
+    box = task  # the default task (the box)
     sets = box.eval_sets()
     assert set(sets) == {"disc", "journal"}
     for name, ctx in sets.items():
@@ -605,7 +612,9 @@ def test_the_disc_context_distribution_and_the_papers_evaluation_sets():
     assert float(r.max()) <= 0.5
     j = sets["journal"]
     assert float(j[:, 1].max()) <= 1.0 and float(j[:, 0].min()) >= 1.5
-    torch.testing.assert_close(HockeyTask().eval_sets()["disc"], sets["disc"])  # fixed
+    other = HockeyTask()
+    torch.testing.assert_close(other.eval_sets()["disc"], sets["disc"])  # fixed
+    other.scene.close()
     with pytest.raises(ConfigError, match="context_shape='ring'"):
         HockeyTask(context_shape="ring")
     with pytest.raises(ConfigError, match="disc"):
