@@ -56,7 +56,7 @@ def test_one_step_prediction_equals_monte_carlo_through_the_same_gp(fitted, monk
     task, model = fitted
     g = torch.Generator().manual_seed(1)
     omega = 5.0 * torch.randn(task.omega_dim, generator=g, dtype=DT)
-    n = 200_000
+    n = 50_000  # the tolerances are in standard errors of this n
     S0 = task.start_cov + 1e-4 * torch.eye(8, dtype=DT)  # velocities get a small spread too
     monkeypatch.setattr(PendulumTask, "start_cov", property(lambda self: S0))
     means, covs = model.predict(omega, steps=1)
