@@ -112,14 +112,12 @@ def time_update(cfg, trainer, episodes: int, seed: int = 0) -> dict[str, float]:
     out.pop("sample_s", None)
     if "opt_s" in out and "cost_forward_s" in out:  # PILCO: opt_s = forward + backward + rest
         out.pop("opt_s")
-    if "cost_evaluations" in info:
-        evaluations = float(info["cost_evaluations"])
     out["draw_s"] = t1 - t0
     out["update_s"] = t2 - t0
     parts = [v for k, v in out.items() if k not in ("draw_s", "update_s")]  # no rollout.*
     out["other_s"] = out["update_s"] - sum(parts)
-    if "cost_evaluations" in info:
-        out["cost_evaluations"] = evaluations
+    if "cost_evaluations" in info:  # a count, not seconds: not a part of update_s
+        out["cost_evaluations"] = float(info["cost_evaluations"])
     if node_s and "rollout_s" in out:  # the rollout's own split: each node's sampling, the rest
         for name, s in node_s.items():
             out[f"rollout.{name}_s"] = s

@@ -68,14 +68,26 @@ def nest_flat_scene(task: Mapping) -> dict:
     flat = {k: out.pop(k) for k in FLAT_SCENE_KEYS if k in out}
     if not flat or "scene" in out:
         return dict(task)
-    control_dt, substeps = flat.pop("control_dt", 0.01), flat.pop("substeps", 2)
     try:
-        flat["time_step"] = float(control_dt) / int(substeps)
-        flat["record_every"] = int(substeps)
+        out["scene"] = {"_target_": SCENE_TARGET, **_scene_arguments(flat)}
     except (TypeError, ValueError, ZeroDivisionError):
         return dict(task)  # not translatable: the guard shows the difference as it is
-    out["scene"] = {"_target_": SCENE_TARGET, **flat}
     return out
+
+
+def _timing(flat: Mapping) -> tuple:
+    """``(control_dt, substeps)`` of a flat scene config, the old task's defaults (0.01 s, 2)
+    where it gives none."""
+    return flat.get("control_dt", 0.01), flat.get("substeps", 2)
+
+
+def _scene_arguments(flat: Mapping) -> dict:
+    """HockeyScene's arguments from a flat scene config: its keys but ``control_dt`` and
+    ``substeps``, which become ``time_step = control_dt / substeps`` and ``record_every =
+    substeps``."""
+    control_dt, substeps = _timing(flat)
+    kw = {k: v for k, v in flat.items() if k not in ("control_dt", "substeps")}
+    return {**kw, "time_step": float(control_dt) / int(substeps), "record_every": int(substeps)}
 
 
 def scene_from_flat(flat: Mapping, scene: HockeyScene | None = None) -> HockeyScene:
@@ -104,12 +116,9 @@ def scene_from_flat(flat: Mapping, scene: HockeyScene | None = None) -> HockeySc
         FutureWarning,
         stacklevel=3,
     )
-    kw = {k: v for k, v in flat.items() if k not in ("control_dt", "substeps")}
-    control_dt, substeps = flat.get("control_dt", 0.01), flat.get("substeps", 2)
+    control_dt, substeps = _timing(flat)
     if int(substeps) < 1:
         raise ConfigError(f"substeps={substeps!r} must be >= 1")
     if not (float(control_dt) > 0 and math.isfinite(float(control_dt))):
         raise ConfigError(f"control_dt={control_dt!r} must be a finite number > 0")
-    return HockeyScene(
-        **kw, time_step=float(control_dt) / int(substeps), record_every=int(substeps)
-    )
+    return HockeyScene(**_scene_arguments(flat))
