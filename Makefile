@@ -40,8 +40,13 @@ $(STAMP): $(TORCH_STAMP) pyproject.toml constraints.txt
 run: install
 	$(VENV)/bin/gpreps-train task=throwing $(ARGS)
 
+# The default suite on every core (pytest-xdist; an idle worker takes tests queued for a busy one;
+# PYTEST_WORKERS=0 runs it in this process alone, e.g. under a debugger); the slow tests one at
+# a time (their fault injection kills processes).
+PYTEST_WORKERS ?= auto
+
 test: install
-	$(PY) -m pytest -q $(PYTEST_ARGS)
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS) --dist worksteal $(PYTEST_ARGS)
 
 test-slow: install
 	$(PY) -m pytest -q -m slow $(PYTEST_ARGS)

@@ -11,15 +11,21 @@ os.environ.setdefault("MPLBACKEND", "Agg")
 
 @pytest.fixture(scope="session")
 def short_pendulum_contract():
-    """``check_task(PendulumTask(duration=0.5), samples=8)`` run once for the session: its
-    report and the warnings it gave (tests/tasks/test_pendulum.py checks that the contract
-    holds, tests/testing/test_planted_bugs.py what it says it could not decide)."""
-    from gpreps.tasks.pendulum import PendulumTask
-    from gpreps.testing import check_task
+    """``check_task`` on the shipped pendulum (``conf/task/pendulum.yaml``) with 0.5 s episodes
+    and 8 samples (``tests.helpers.SHORT_PENDULUM``), run once for the session: its report and the
+    warnings it gave (tests/tasks/test_pendulum.py checks that the contract holds,
+    tests/testing/test_planted_bugs.py that every shipped task keeps it and what it says it
+    could not decide); under pytest-xdist once per worker that needs it."""
+    from hydra.utils import instantiate
 
+    from gpreps.testing import check_task
+    from tests.helpers import SHORT_PENDULUM, compose_config
+
+    name, overrides, kwargs = SHORT_PENDULUM
+    task = instantiate(compose_config([f"task={name}", *overrides]).task)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        report = check_task(PendulumTask(duration=0.5), samples=8)
+        report = check_task(task, **kwargs)
     return report, list(caught)
 
 

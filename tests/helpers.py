@@ -32,6 +32,11 @@ from gpreps.data import Episode
 CONF = Path(CONF_DIR)
 
 
+#: the short pendulum whose contract report the test session shares (tests/conftest.py's
+#: ``short_pendulum_contract``): ``(task, overrides, check_task's arguments)``
+SHORT_PENDULUM = ("pendulum", ["task.duration=0.5"], {"samples": 8})
+
+
 def compose_config(overrides=(), **kwargs):
     """``conf/config.yaml`` composed with ``overrides``; ``kwargs`` go to Hydra's ``compose``
     (``return_hydra_config=True``, ...)."""

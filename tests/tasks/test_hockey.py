@@ -229,6 +229,42 @@ def test_demonstration_follows_the_racket_path_and_the_dmp_reproduces_it(task):
     assert task.initial_omega()[14] == pytest.approx(task.demo["duration"])
 
 
+def test_the_demonstrations_ik_is_solved_once_per_robot_path_and_settings(task, monkeypatch):
+    """A second task with the same robot, path and IK settings reuses the first one's solution
+    (a copy: changing it changes nothing cached); another demo_speed, another racket or
+    another ik_iterations is solved anew."""
+    from gpreps.tasks.hockey import demo
+
+    solves = []
+    real = demo.Demonstration._solve
+
+    def counting(self, pos, rot):
+        solves.append(float(self.spec["speed"]))
+        return real(self, pos, rot)
+
+    monkeypatch.setattr(demo.Demonstration, "_solve", counting)
+    same = HockeyTask()
+    try:
+        assert solves == []
+        torch.testing.assert_close(same.demo_q, task.demo_q, rtol=0, atol=0)
+        same.demo_q.add_(1.0)
+        torch.testing.assert_close(HockeyTask().demo_q, task.demo_q, rtol=0, atol=0)
+    finally:
+        same.scene.close()
+    for n, kwargs in enumerate(
+        (
+            {"demo_speed": 1.2},
+            {"scene": HockeyScene(racket_size=(0.02, 0.2, 0.06))},
+            {"ik_iterations": 150},
+        ),
+        start=1,
+    ):
+        other = HockeyTask(**kwargs)
+        other.scene.close()
+        assert len(solves) == n, kwargs  # solved anew, not the cached path of another robot
+    assert solves == [1.2, 1.4, 1.4]
+
+
 def test_initial_policy_mean_hits_the_target_near_the_centre(task):
     ctx = C([2.0, 1.0, 0.5], [2.05, 1.0, 0.2], [2.0, 1.05, 0.8], [1.95, 0.95, 0.0])
     omegas = task.initial_policy().mean(ctx)

@@ -111,7 +111,7 @@ def test_the_context_is_empty_and_the_contract_holds(task, short_pendulum_contra
     assert tuple(task.eval_contexts().shape) == (20, 0)
     assert tuple(task.sample_contexts(5).shape) == (5, 0)
     # gpreps.testing: shapes, batching, seeds, node data, rollout (a short episode: it is fast);
-    # check_task(PendulumTask(duration=0.5), samples=8) raises on a broken contract
+    # check_task on the shipped pendulum with 0.5 s episodes raises on a broken contract
     report, _ = short_pendulum_contract
     assert "node_data + rollout replay" in report
 

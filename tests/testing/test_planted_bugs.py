@@ -15,6 +15,7 @@ import torch
 from gpreps.tasks.base import ball_path_error
 from gpreps.tasks.cannon import CannonTask
 from gpreps.testing import ContractNotChecked, check_task
+from tests.helpers import SHORT_PENDULUM
 
 DT = torch.float64
 
@@ -416,7 +417,7 @@ def test_the_correct_cannon_passes_and_says_what_it_checked():
 
 def test_what_cannot_be_decided_is_said(short_pendulum_contract):
     """The pendulum's rollout draws its start states: the replay cannot decide, and says so
-    (``check_task(PendulumTask(duration=0.5), samples=8)``, run once for the session)."""
+    (the shipped pendulum with 0.5 s episodes, checked once for the session)."""
     report, caught = short_pendulum_contract
     said = [
         w
@@ -437,7 +438,7 @@ def test_what_cannot_be_decided_is_said(short_pendulum_contract):
 SHIPPED = [
     pytest.param("cannon", [], {}, id="cannon"),
     pytest.param("throwing", [], {"batch": 2}, id="throwing", marks=pytest.mark.slow),
-    pytest.param("pendulum", ["task.duration=0.5"], {"samples": 8}, id="pendulum-short"),
+    pytest.param(*SHORT_PENDULUM, id="pendulum-short"),
     pytest.param("pendulum", [], {"samples": 8}, id="pendulum", marks=pytest.mark.slow),
     pytest.param("hockey", [], {"batch": 2, "replay": False}, id="hockey"),
     pytest.param(
@@ -447,11 +448,16 @@ SHIPPED = [
 
 
 @pytest.mark.parametrize("name,overrides,kwargs", SHIPPED)
-def test_every_shipped_task_keeps_the_contract(name, overrides, kwargs):
+def test_every_shipped_task_keeps_the_contract(name, overrides, kwargs, request):
     from hydra.utils import instantiate
 
     from tests.helpers import compose_config
 
+    allowed = {"node_data + rollout replay"}  # pendulum: start states drawn in the rollout
+    if (name, overrides, kwargs) == SHORT_PENDULUM:  # the session's report (tests/conftest.py)
+        report, _ = request.getfixturevalue("short_pendulum_contract")
+        assert set(report.not_checked) <= allowed, report.not_checked
+        return
     if name.startswith("hockey"):
         pytest.importorskip("pybullet")
         pytest.importorskip("pytorch_kinematics")
@@ -463,7 +469,6 @@ def test_every_shipped_task_keeps_the_contract(name, overrides, kwargs):
     finally:
         if hasattr(task, "scene"):
             task.scene.close()
-    allowed = {"node_data + rollout replay"}  # pendulum: start states drawn in the rollout
     if name.startswith("hockey"):  # rows puck after puck; a placeholder collision row
         allowed |= {"node_data 'slide' order", "node_data 'collision' order"}
     assert set(report.not_checked) <= allowed, report.not_checked

@@ -23,6 +23,12 @@ from gpreps.sim.hockey_scene import HockeyScene
 
 __all__ = ["Demonstration", "quintic_profile"]
 
+#: joint trajectories already solved in this process, by everything the IK depends on (see
+#: :meth:`Demonstration.joint_trajectory`): a sweep's evaluation, gpreps-eval and the tests
+#: build the same task many times, and its IK is most of a HockeyTask's construction
+_SOLVED: dict[tuple, torch.Tensor] = {}
+_SOLVED_MAX = 16
+
 
 def quintic_profile(
     t: torch.Tensor, duration: float, s0: float, s1: float, v1: float
@@ -159,8 +165,26 @@ class Demonstration:
 
     def joint_trajectory(self) -> torch.Tensor:
         """The demonstrated joint trajectory ``(S + 1, 7)`` every ``control_dt`` (IK of
-        :meth:`racket_path`). ConfigError if the IK does not reach the path within 1 mm."""
+        :meth:`racket_path`). ConfigError if the IK does not reach the path within 1 mm.
+
+        Solved once per process for the same robot (its URDF with the racket), path and IK
+        settings; later calls return a copy of that solution."""
         pos, _, rot = self.racket_path()
+        key = (
+            self.scene.urdf_text,
+            pos.numpy().tobytes(),
+            rot.numpy().tobytes(),
+            self.ik_seed.numpy().tobytes(),
+            self.ik_iterations,
+            self.ik_damping,
+        )
+        if key not in _SOLVED:
+            if len(_SOLVED) >= _SOLVED_MAX:
+                _SOLVED.pop(next(iter(_SOLVED)))
+            _SOLVED[key] = self._solve(pos, rot)
+        return _SOLVED[key].clone()
+
+    def _solve(self, pos: torch.Tensor, rot: torch.Tensor) -> torch.Tensor:
         q0, err0 = self.inverse_kinematics(pos[:1], rot, self.ik_seed[None], self.ik_seed)
         q, err = self.inverse_kinematics(pos, rot, q0.expand(pos.shape[0], 7), q0[0])
         worst = float(err.max())
