@@ -10,8 +10,15 @@ through it.
 :class:`PILCO` minimises the expected cost ``J(omega) = sum_{t=1..T} E[c(x_t)]`` of the
 predicted state distributions (``c`` saturating at the task's ``fall_cost``, or ``x^T Q x``)
 over the controller's parameters with L-BFGS (the gradient by autograd through the moment
-matching). The policy's mean becomes the optimised omega; its covariance
-``exploration_std^2 I`` (PILCO's controller is deterministic).
+matching), started at the current controller. The policy's mean becomes the optimised omega;
+its covariance ``exploration_std^2 I`` (PILCO's controller is deterministic).
+
+Where the model cannot predict the start (the moment matching breaks down, e.g. negative
+predicted variances under a high-gain controller): for the task's initial random policy the
+optimisation starts over from zero gains; for a controller PILCO chose itself, which the real
+system has just run, the update keeps it (``kept_unpredictable`` 1 in the stats) and the next
+episode's data refit the model. Starting over from zero gains there sent a balancing
+controller to an unrelated optimum that fell on the real system (docs/results/table2_pendulum.md).
 """
 
 from __future__ import annotations
@@ -122,6 +129,12 @@ class PILCO:
                 initial_cost = float(model.expected_cost(start, self.cost))
             except (NonFiniteError, torch.linalg.LinAlgError):
                 initial_cost = float("inf")
+        if initial_cost == float("inf") and self._own(policy):
+            # the refit model cannot predict the controller PILCO chose last (the moment
+            # matching breaks down: negative variances), though the real system ran it: keep it
+            # for this episode rather than start over from zero gains, whose optimum the real
+            # system had not seen (module docstring)
+            return self._stats(initial_cost, float("inf"), 0.0, evaluations, seconds, t0, 1.0)
         opt.step(closure)
         if best["cost"] == float("inf") and bool(start.abs().sum() > 0):
             # the current controller's prediction already diverges: start over from zero gains
@@ -141,13 +154,25 @@ class PILCO:
             torch.zeros(W, 0, dtype=policy.a.dtype),
             torch.eye(W, dtype=policy.a.dtype) * self.exploration_std**2,
         )
+        return self._stats(initial_cost, best["cost"], step, evaluations, seconds, t0, 0.0)
+
+    def _own(self, policy: LinearGaussianPolicy) -> bool:
+        """Whether ``policy`` is one this learner set (its covariance ``exploration_std^2 I``),
+        not the task's random initial policy."""
+        W = policy.omega_dim
+        own = torch.eye(W, dtype=policy.Sigma.dtype) * self.exploration_std**2
+        return bool(torch.equal(policy.Sigma.detach().cpu(), own))
+
+    @staticmethod
+    def _stats(before, after, step, evaluations, seconds, t0, kept) -> dict:
         return {
-            "predicted_cost_before": initial_cost,
-            "predicted_cost": best["cost"],
+            "predicted_cost_before": before,
+            "predicted_cost": after,
             "omega_step": step,
             "cost_evaluations": float(evaluations[0]),
             **seconds,
             "opt_s": time.perf_counter() - t0,
+            "kept_unpredictable": kept,
         }
 
     def state_dict(self) -> dict:

@@ -13,9 +13,10 @@ import pytest
 import torch
 
 from gpreps.data import Episode
-from gpreps.errors import ConfigError
+from gpreps.errors import ConfigError, NonFiniteError
 from gpreps.learners.pilco import PILCO
 from gpreps.models.moment_matching import SEGP
+from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.sources.pilco import PilcoDynamics, PilcoModel, check_task
 from gpreps.tasks.cannon import CannonTask
 from gpreps.tasks.pendulum import PendulumTask
@@ -122,6 +123,42 @@ def test_update_lowers_the_predicted_cost_and_makes_the_controller_deterministic
     torch.testing.assert_close(policy.Sigma, 1e-6 * torch.eye(task.omega_dim, dtype=DT))
     with pytest.raises(ConfigError, match="PilcoDynamics"):
         pilco.update(policy, None, None, None)
+
+
+class BreaksAtTheStart:
+    """A stand-in model: the expected cost ``|theta - target|^2``, except that the prediction
+    breaks down (NonFiniteError, as PilcoModel.predict raises it) at ``start`` itself."""
+
+    def __init__(self, start: torch.Tensor, target: torch.Tensor) -> None:
+        self.start, self.target = start.to(DT), target.to(DT)
+
+    def expected_cost(self, theta: torch.Tensor, cost: str) -> torch.Tensor:
+        if torch.equal(theta.detach(), self.start):
+            raise NonFiniteError("predicted state covariance has negative variances")
+        return ((theta - self.target) ** 2).sum()
+
+
+def test_a_controller_the_refit_model_cannot_predict_is_kept_the_initial_one_restarts():
+    """PILCO's own controller (covariance exploration_std^2 I) whose prediction breaks down
+    under the refit model stays as it is (no start over from zero gains); the task's initial
+    policy in the same case is optimised from zero gains."""
+    task = short_task()
+    pilco = PILCO(iterations=20, exploration_std=1e-3)
+    initial = pilco.init_policy(task.initial_policy())
+    W = task.omega_dim
+    start = torch.full((W,), 5.0, dtype=DT)
+    model = BreaksAtTheStart(start, target=torch.ones(W, dtype=DT))
+    own = LinearGaussianPolicy(
+        start.clone(), torch.zeros(W, 0, dtype=DT), 1e-6 * torch.eye(W, dtype=DT)
+    )
+    stats = pilco.update(own, None, None, None, model=model)
+    assert stats["kept_unpredictable"] == 1.0 and stats["omega_step"] == 0.0
+    assert stats["predicted_cost_before"] == float("inf")
+    torch.testing.assert_close(own.a, start, rtol=0, atol=0)
+    initial._set(start.clone(), initial.A, initial.Sigma)
+    stats = pilco.update(initial, None, None, None, model=model)
+    assert stats["kept_unpredictable"] == 0.0
+    torch.testing.assert_close(initial.a, torch.ones(W, dtype=DT), rtol=0, atol=1e-4)
 
 
 def test_pilco_refuses_a_contextual_task_and_a_clipping_saturation():
