@@ -12,6 +12,7 @@ source:
   iterations: 100          # L-BFGS iterations of the evidence
   subset: random           # which transitions when there are more: random (uniform over all) | recent
                            # (recent: the random-policy data fell out of the GP and PILCO oscillated)
+                           # | last_and_random (the last episode's, at most half, and uniform over the rest)
 initial_episodes: 15       # ~6 s of random experience: a random controller falls within 0.42 s (mean of 40)
 episodes_per_update: 1
 max_episodes: 40       # default budget of real episodes (trainer.max_episodes)

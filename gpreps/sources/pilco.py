@@ -50,7 +50,13 @@ from gpreps.models.moment_matching import (
     linear_gaussian,
 )
 
-__all__ = ["TASK_ATTRIBUTES", "PilcoDynamics", "PilcoModel", "check_task"]
+__all__ = ["SUBSETS", "TASK_ATTRIBUTES", "PilcoDynamics", "PilcoModel", "check_task"]
+
+#: which transitions the GP keeps when there are more than ``max_points``: a uniform random
+#: subset of all (``random``), the most recent (``recent``), or the last episode's (at most half
+#: of ``max_points``) with a uniform random subset of all the others (``last_and_random``: the
+#: controller that ran last is predicted from its own data)
+SUBSETS = ("random", "recent", "last_and_random")
 
 #: what PILCO needs of a task besides the Task contract
 TASK_ATTRIBUTES = (
@@ -139,15 +145,15 @@ class PilcoModel:
 
 
 class PilcoDynamics(SampleSource):
-    """Fits PILCO's dynamics GP to at most ``max_points`` transitions (``subset``: a uniform
-    random subset of all of them, or the most recent) and hands it over as ``SampleSet.model``
+    """Fits PILCO's dynamics GP to at most ``max_points`` transitions (``subset``, one of
+    :data:`SUBSETS`) and hands it over as ``SampleSet.model``
     (see the module docstring)."""
 
     def __init__(self, max_points: int = 200, iterations: int = 100, subset: str = "random"):
         check_positive("algorithm.source.max_points", max_points)
         check_positive("algorithm.source.iterations", iterations)
-        if subset not in ("recent", "random"):
-            raise ConfigError(f"algorithm.source.subset={subset!r}: use 'recent' or 'random'")
+        if subset not in SUBSETS:
+            raise ConfigError(f"algorithm.source.subset={subset!r}: use one of {list(SUBSETS)}")
         self.max_points, self.iterations, self.subset = int(max_points), int(iterations), subset
 
     def check(self, task) -> None:
@@ -163,6 +169,13 @@ class PilcoDynamics(SampleSource):
             if self.subset == "random":  # a uniform subset of every transition so far
                 keep = torch.randperm(X.shape[0], generator=generator)[: self.max_points]
                 keep = keep.sort().values
+            elif self.subset == "last_and_random":  # the last episode's, then uniform
+                last = stack_outcomes(episodes[-1:])
+                n = task.node_data("dynamics", contexts[-1:], omegas[-1:], last)[0].shape[0]
+                n = min(n, self.max_points // 2)  # its last n rows (rows in episode order)
+                rest = X.shape[0] - n
+                pick = torch.randperm(rest, generator=generator)[: self.max_points - n]
+                keep = torch.cat([pick.sort().values, torch.arange(rest, X.shape[0])])
             else:  # the most recent
                 keep = torch.arange(X.shape[0] - self.max_points, X.shape[0])
             X, Y = X[keep], Y[keep]

@@ -125,6 +125,27 @@ def test_update_lowers_the_predicted_cost_and_makes_the_controller_deterministic
         pilco.update(policy, None, None, None)
 
 
+def test_last_and_random_keeps_the_last_episodes_transitions():
+    """subset last_and_random: max_points rows, all of the last episode's (it has fewer than
+    half of them) and the rest drawn from the earlier rows; a bad subset names the options."""
+    task = short_task(saturation="none")
+    eps = episodes(task, n=8)
+    src = PilcoDynamics(max_points=20, iterations=1, subset="last_and_random")
+    gp = src.draw(eps, task.initial_policy(), task, torch.Generator().manual_seed(0)).model.gp
+    out = {k: torch.stack([e.outcome[k] for e in eps]) for k in eps[0].outcome}
+    ctx, omegas = torch.stack([e.context for e in eps]), torch.stack([e.omega for e in eps])
+    X, _ = task.node_data("dynamics", ctx, omegas, out)
+    n_last = task.node_data("dynamics", ctx[-1:], omegas[-1:], {k: v[-1:] for k, v in out.items()})
+    n_last = n_last[0].shape[0]
+    assert 0 < n_last < 10 and X.shape[0] > 20
+    assert gp.X.shape[0] == 20
+    torch.testing.assert_close(gp.X[-n_last:], X[-n_last:].to(DT), rtol=0, atol=0)
+    earlier = {tuple(r) for r in X[:-n_last].to(DT).tolist()}
+    assert all(tuple(r) in earlier for r in gp.X[:-n_last].tolist())
+    with pytest.raises(ConfigError, match="last_and_random"):
+        PilcoDynamics(subset="newest")
+
+
 class BreaksAtTheStart:
     """A stand-in model: the expected cost ``|theta - target|^2``, except that the prediction
     breaks down (NonFiniteError, as PilcoModel.predict raises it) at ``start`` itself."""
