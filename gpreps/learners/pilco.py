@@ -152,15 +152,18 @@ class PILCO:
         policy._set(
             new.to(policy.a.dtype),
             torch.zeros(W, 0, dtype=policy.a.dtype),
-            torch.eye(W, dtype=policy.a.dtype) * self.exploration_std**2,
+            self._covariance(W, policy.a.dtype),
         )
         return self._stats(initial_cost, best["cost"], step, evaluations, seconds, t0, 0.0)
 
+    def _covariance(self, W: int, dtype: torch.dtype) -> torch.Tensor:
+        """The covariance of every policy this learner sets: ``exploration_std^2 I``."""
+        return torch.eye(W, dtype=dtype) * self.exploration_std**2
+
     def _own(self, policy: LinearGaussianPolicy) -> bool:
-        """Whether ``policy`` is one this learner set (its covariance ``exploration_std^2 I``),
-        not the task's random initial policy."""
-        W = policy.omega_dim
-        own = torch.eye(W, dtype=policy.Sigma.dtype) * self.exploration_std**2
+        """Whether ``policy`` is one this learner set (:meth:`_covariance`), not the task's
+        random initial policy."""
+        own = self._covariance(policy.omega_dim, policy.Sigma.dtype)
         return bool(torch.equal(policy.Sigma.detach().cpu(), own))
 
     @staticmethod

@@ -12,7 +12,7 @@ import csv
 import pytest
 import torch
 
-from gpreps.data import Episode
+from gpreps.data import Episode, stack_outcomes
 from gpreps.errors import ConfigError, NonFiniteError
 from gpreps.learners.pilco import PILCO
 from gpreps.models.moment_matching import SEGP
@@ -132,11 +132,10 @@ def test_last_and_random_keeps_the_last_episodes_transitions():
     eps = episodes(task, n=8)
     src = PilcoDynamics(max_points=20, iterations=1, subset="last_and_random")
     gp = src.draw(eps, task.initial_policy(), task, torch.Generator().manual_seed(0)).model.gp
-    out = {k: torch.stack([e.outcome[k] for e in eps]) for k in eps[0].outcome}
     ctx, omegas = torch.stack([e.context for e in eps]), torch.stack([e.omega for e in eps])
-    X, _ = task.node_data("dynamics", ctx, omegas, out)
-    n_last = task.node_data("dynamics", ctx[-1:], omegas[-1:], {k: v[-1:] for k, v in out.items()})
-    n_last = n_last[0].shape[0]
+    X, _ = task.node_data("dynamics", ctx, omegas, stack_outcomes(eps))
+    last = task.node_data("dynamics", ctx[-1:], omegas[-1:], stack_outcomes(eps[-1:]))
+    n_last = last[0].shape[0]
     assert 0 < n_last < 10 and X.shape[0] > 20
     assert gp.X.shape[0] == 20
     torch.testing.assert_close(gp.X[-n_last:], X[-n_last:].to(DT), rtol=0, atol=0)

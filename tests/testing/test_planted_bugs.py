@@ -447,17 +447,12 @@ SHIPPED = [
 ]
 
 
-@pytest.mark.parametrize("name,overrides,kwargs", SHIPPED)
-def test_every_shipped_task_keeps_the_contract(name, overrides, kwargs, request):
+def _shipped_contract(name: str, overrides: list[str], kwargs: dict):
+    """check_task's report on the shipped task ``name`` composed with ``overrides``."""
     from hydra.utils import instantiate
 
     from tests.helpers import compose_config
 
-    allowed = {"node_data + rollout replay"}  # pendulum: start states drawn in the rollout
-    if (name, overrides, kwargs) == SHORT_PENDULUM:  # the session's report (tests/conftest.py)
-        report, _ = request.getfixturevalue("short_pendulum_contract")
-        assert set(report.not_checked) <= allowed, report.not_checked
-        return
     if name.startswith("hockey"):
         pytest.importorskip("pybullet")
         pytest.importorskip("pytorch_kinematics")
@@ -465,10 +460,19 @@ def test_every_shipped_task_keeps_the_contract(name, overrides, kwargs, request)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ContractNotChecked)  # reported below
-            report = check_task(task, **kwargs)
+            return check_task(task, **kwargs)
     finally:
         if hasattr(task, "scene"):
             task.scene.close()
+
+
+@pytest.mark.parametrize("name,overrides,kwargs", SHIPPED)
+def test_every_shipped_task_keeps_the_contract(name, overrides, kwargs, request):
+    if (name, overrides, kwargs) == SHORT_PENDULUM:  # the session's report (tests/conftest.py)
+        report, _ = request.getfixturevalue("short_pendulum_contract")
+    else:
+        report = _shipped_contract(name, overrides, kwargs)
+    allowed = {"node_data + rollout replay"}  # pendulum: start states drawn in the rollout
     if name.startswith("hockey"):  # rows puck after puck; a placeholder collision row
         allowed |= {"node_data 'slide' order", "node_data 'collision' order"}
     assert set(report.not_checked) <= allowed, report.not_checked
