@@ -143,8 +143,11 @@ def test_the_library_leaves_the_matplotlib_backend_to_its_caller():
 
 
 def test_the_hockey_extra_is_not_imported_by_import_gpreps():
+    """Not by the entry points, nor by the hockey modules themselves: pybullet and
+    pytorch-kinematics load when a hockey task or scene is built."""
     code = (
-        "import sys, gpreps, gpreps.cli, gpreps.config, gpreps.tasks.base, gpreps.trainer;"
+        "import sys, gpreps, gpreps.cli, gpreps.config, gpreps.tasks.base, gpreps.trainer, "
+        "gpreps.tasks.hockey, gpreps.sim.hockey_scene, gpreps.bench.hockey; "
         "print(sorted({'pybullet', 'pytorch_kinematics'} & set(sys.modules)))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)

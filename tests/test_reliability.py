@@ -1,5 +1,5 @@
 """The run directory's guarantees and the one-line errors, through the shell entry points
-(gpreps-train's sweep as a subprocess, its runs, refusals and gpreps-eval in this process).
+(gpreps-train and gpreps-eval in this process; a sweep's jobs in joblib's worker processes).
 
 * a resume with settings that define another run is refused before anything is written;
 * a resume with safe changes (a larger budget, threads, progress, logger) goes on and is
@@ -13,8 +13,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -22,12 +20,7 @@ import pytest
 from gpreps.cli import evaluate
 from tests.helpers import train_in_process
 
-TRAIN = [sys.executable, "-m", "gpreps.cli"]
 BASE = ["task=cannon", "algorithm=reps", "trainer.progress=false", "logger=none"]
-
-
-def run(cmd, timeout=300):
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
 
 
 def digest(folder: Path) -> dict[str, str]:
@@ -102,20 +95,18 @@ def test_a_resume_with_safe_changes_goes_on_and_is_recorded(tmp_path, capsys):
     assert lines[1]["torch_threads"] == 2 and "trainer.max_episodes=60" in lines[1]["command"]
 
 
-def test_a_failed_job_fails_alone_and_the_sweep_reports_it(tmp_path):
+def test_a_failed_job_fails_alone_and_the_sweep_reports_it(tmp_path, capsys):
+    """The sweep runs in this process; its two jobs run in joblib's worker processes."""
     sweep = tmp_path / "sweep"
-    out = run(
-        [
-            *TRAIN,
-            "-m",
-            *BASE,
-            "algorithm.learner.epsilon=0,0.5",
-            "trainer.max_episodes=40",
-            "hydra/launcher=joblib",
-            "hydra.launcher.n_jobs=2",
-            f"hydra.sweep.dir={sweep}",
-        ],
-        timeout=600,
+    out = train_in_process(
+        capsys,
+        "-m",
+        *BASE,
+        "algorithm.learner.epsilon=0,0.5",
+        "trainer.max_episodes=40",
+        "hydra/launcher=joblib",
+        "hydra.launcher.n_jobs=2",
+        f"hydra.sweep.dir={sweep}",
     )
     assert out.returncode == 2
     assert "1 job(s) of the sweep" in out.stderr and "epsilon=0 is out of range" in out.stderr

@@ -6,8 +6,6 @@ from __future__ import annotations
 
 import inspect
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -171,15 +169,6 @@ def test_context_outside_the_box_is_refused_before_anything_runs(task):
         task.simulate(C([2.0, 1.0]), omega)
     with pytest.raises(NonFiniteError, match=r"omegas\[0\]"):
         task.simulate(C([2.0, 1.0, 0.5]), torch.full_like(omega, float("nan")))
-
-
-def test_pybullet_and_pytorch_kinematics_load_only_with_the_task():
-    code = (
-        "import sys, gpreps, gpreps.tasks.hockey, gpreps.sim.hockey_scene, gpreps.bench.hockey; "
-        "print(sorted({'pybullet', 'pytorch_kinematics'} & set(sys.modules)))"
-    )
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert out.stdout.strip() == "[]"
 
 
 def test_missing_urdf_is_a_one_line_config_error_naming_the_file(tmp_path):
