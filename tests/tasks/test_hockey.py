@@ -17,6 +17,7 @@ pytest.importorskip("pytorch_kinematics")
 from gpreps.errors import ConfigError, NonFiniteError, ShapeError  # noqa: E402
 from gpreps.sim.hockey_scene import HockeyScene  # noqa: E402
 from gpreps.tasks.hockey import HockeyTask, hermite_upsample, quintic_profile  # noqa: E402
+from gpreps.tasks.hockey.forward_model import state_after_travel  # noqa: E402
 from gpreps.testing import check_task  # noqa: E402
 from tests.helpers import compose_config, rollouts  # noqa: E402
 
@@ -648,3 +649,54 @@ def test_the_disc_context_distribution_and_the_papers_evaluation_sets(task):
     assert float(clipped[:, 2].max()) <= 0.6
     with pytest.raises(ConfigError, match="journal_box"):
         HockeyTask(journal_box=[[2.6, 0.5, 0.0], [2.8, 1.0, 1.0]])  # outside the box
+
+
+# -- experiments/hockey_node_errors.py ---------------------------------------------------------
+def _node_errors_module():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[2] / "experiments" / "hockey_node_errors.py"
+    spec = importlib.util.spec_from_file_location("hockey_node_errors", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_node_errors_answer_from_the_recording(task, episodes):
+    """The recorded strike is what node_data('strike') learns from; a rollout with it starts the
+    shooter exactly there; where a recording is not used the learned node answers."""
+    ne = _node_errors_module()
+    ctx, omegas, out = episodes
+    fit = slice(0, 10)
+    part = {k: v[fit] for k, v in out.items()}
+    graph = gp_graph(iterations=20).fit(task.training_data(ctx[fit], omegas[fit], part))
+    graph.to(dtype=torch.float32)
+    rec = ne.recorded_strike(task, out)
+    X, Y = task.node_data("strike", ctx, omegas, out)
+    moved = rec[:, 4] < task.forward_model.episode_duration
+    assert torch.equal(rec[moved], Y) and torch.equal(omegas[moved].to(X), X)
+
+    node = ne.Recorded("strike", rec, torch.ones(len(rec), dtype=torch.bool), graph["strike"])
+    nodes = {**graph.nodes}
+    graph.nodes["strike"] = node
+    g = torch.Generator().manual_seed(0)
+    pred = task.rollout(graph, ctx.float(), omegas.float(), 3, g)
+    graph.nodes.update(nodes)
+    _, idx = state_after_travel(out["shooter"], task.forward_model.strike_distance)
+    for h in torch.nonzero(idx >= 0).flatten().tolist():
+        at = pred["shooter"][h, :, idx[h]].double()
+        assert torch.allclose(at, rec[h, :4].expand_as(at), atol=1e-4), h
+
+    off = ne.Recorded("strike", rec, torch.zeros(len(rec), dtype=torch.bool), graph["strike"])
+    x, noise = omegas.float()[:, None].expand(-1, 2, -1), torch.randn(len(rec), 2, 5, generator=g)
+    assert torch.equal(off.sample(x, noise), graph["strike"].sample(x, noise))
+
+    res = ne.node_errors(
+        task, graph, ctx[10:], omegas[10:], {k: v[10:] for k, v in out.items()}, 4, 0
+    )
+    assert list(res) == ["learned", "strike recorded", "strike + collision recorded"]
+    real = (ctx[10:, 2] - task.travel({k: v[10:] for k, v in out.items()})).abs().mean()
+    for r in res.values():
+        assert r["real_error"] == pytest.approx(float(real))
+        assert 0 <= r["hit_agreement"] <= 1 and r["travel_error"] >= 0
+    assert graph["strike"] is nodes["strike"]  # node_errors puts the learned nodes back
