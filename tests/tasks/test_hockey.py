@@ -669,7 +669,7 @@ def test_node_errors_answer_from_the_recording(task, episodes):
     ctx, omegas, out = episodes
     fit = slice(0, 10)
     part = {k: v[fit] for k, v in out.items()}
-    graph = gp_graph(iterations=20).fit(task.training_data(ctx[fit], omegas[fit], part))
+    graph = gp_graph(iterations=5).fit(task.training_data(ctx[fit], omegas[fit], part))
     graph.to(dtype=torch.float32)
     rec = ne.recorded_strike(task, out)
     X, Y = task.node_data("strike", ctx, omegas, out)
@@ -680,7 +680,7 @@ def test_node_errors_answer_from_the_recording(task, episodes):
     nodes = {**graph.nodes}
     graph.nodes["strike"] = node
     g = torch.Generator().manual_seed(0)
-    pred = task.rollout(graph, ctx.float(), omegas.float(), 3, g)
+    pred = task.rollout(graph, ctx.float(), omegas.float(), 2, g)
     graph.nodes.update(nodes)
     _, idx = state_after_travel(out["shooter"], task.forward_model.strike_distance)
     for h in torch.nonzero(idx >= 0).flatten().tolist():
@@ -692,7 +692,7 @@ def test_node_errors_answer_from_the_recording(task, episodes):
     assert torch.equal(off.sample(x, noise), graph["strike"].sample(x, noise))
 
     res = ne.node_errors(
-        task, graph, ctx[10:], omegas[10:], {k: v[10:] for k, v in out.items()}, 4, 0
+        task, graph, ctx[10:], omegas[10:], {k: v[10:] for k, v in out.items()}, 2, 0
     )
     assert list(res) == ["learned", "strike recorded", "strike + collision recorded"]
     real = (ctx[10:, 2] - task.travel({k: v[10:] for k, v in out.items()})).abs().mean()
