@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 
 import torch
-from omegaconf import OmegaConf
 
 from gpreps.data import stack_outcomes
 from gpreps.models.graph import KnownNode, Node
@@ -115,7 +114,7 @@ def node_errors(task, graph, contexts, omegas, outcome, L: int, seed: int) -> di
 
 
 def main(argv=None) -> dict[int, dict[str, dict]]:
-    from gpreps.config import build_trainer
+    from gpreps.config import open_run
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir")
@@ -126,10 +125,7 @@ def main(argv=None) -> dict[int, dict[str, dict]]:
     ap.add_argument("--set", action="append", default=[], help="KEY=VALUE config override")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    cfg = OmegaConf.load(f"{a.run_dir}/.hydra/config.yaml")
-    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(a.set))
-    cfg.logger = OmegaConf.create({"_target_": "gpreps.loggers.NullLogger"})
-    tr = build_trainer(cfg, a.run_dir)  # opens the store; nothing is run or written
+    tr = open_run(a.run_dir, a.set)  # the run's store and last checkpoint; nothing written
     task, graph = tr.task, tr.source.graph
     if "collision" not in getattr(task, "model_nodes", ()):
         raise SystemExit(f"hockey_node_errors: {a.run_dir} is not a hockey run")

@@ -19,9 +19,8 @@ import argparse
 from math import nan
 
 import torch
-from omegaconf import OmegaConf
 
-from gpreps.config import build_trainer
+from gpreps.config import open_run
 from gpreps.data import stack_outcomes
 from gpreps.tasks.throwing import landing_x
 
@@ -34,10 +33,7 @@ def main(argv=None) -> None:
     ap.add_argument("--set", action="append", default=[], help="KEY=VALUE config override")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    cfg = OmegaConf.load(f"{a.run_dir}/.hydra/config.yaml")
-    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(a.set))
-    cfg.logger = OmegaConf.create({"_target_": "gpreps.loggers.NullLogger"})
-    tr = build_trainer(cfg, a.run_dir)  # opens the store and the last checkpoint
+    tr = open_run(a.run_dir, a.set)  # the run's store and last checkpoint; nothing written
     task, policy, source = tr.task, tr.policy, tr.source
     episodes = [e for e in tr.store.episodes if not e.failed]
     source.graph.fit(

@@ -11,7 +11,7 @@ What ``gpreps-train`` (:mod:`gpreps.cli`), the benchmarks (:mod:`gpreps.bench`),
   the user sets;
 - the run directory's record: :func:`guard_resume` (refuse to continue a run with other
   settings), :func:`record_invocation` (the original config and each invocation), and run
-  loading (:func:`check_run_dir`, :func:`load_run_task`).
+  loading (:func:`check_run_dir`, :func:`load_run_task`, :func:`open_run`).
 
 Nothing here parses a command line; :mod:`gpreps.cli` does, and imports this module.
 """
@@ -25,6 +25,7 @@ import operator
 import re
 import subprocess
 import sys
+from collections.abc import Sequence
 from importlib import metadata
 from pathlib import Path
 
@@ -444,6 +445,17 @@ def check_run_dir(run_dir: str | Path) -> Path:
     if not (run_dir / "policy.pt").is_file():
         raise ConfigError(f"{run_dir} has no policy.pt yet (no update has finished)")
     return run_dir
+
+
+def open_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> Trainer:
+    """The Trainer of an existing run directory, to inspect it (the experiment scripts' model
+    diagnostics): its ``.hydra/config.yaml`` with the dotlist ``overrides`` (``KEY=VALUE``,
+    YAML values) merged and the logger off. It opens the run's episode store and last
+    checkpoint; nothing is written unless it is run."""
+    cfg = OmegaConf.load(run_config_path(check_run_dir(run_dir)))
+    cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
+    cfg.logger = OmegaConf.create({"_target_": "gpreps.loggers.NullLogger"})
+    return build_trainer(cfg, run_dir)
 
 
 def load_run_task(run_dir: str | Path):

@@ -16,8 +16,10 @@ import json
 from pathlib import Path
 
 import pytest
+import torch
 
 from gpreps.cli import evaluate
+from gpreps.trainer import load_policy
 from tests.helpers import train_in_process
 
 BASE = ["task=cannon", "algorithm=reps", "trainer.progress=false", "logger=none"]
@@ -205,3 +207,19 @@ def test_eval_extrapolates_only_when_asked(cannon_run, tmp_path, capsys):
     code, err = gpreps_eval(capsys, *args)
     assert code == 0 and "warning" in err and "extrapolates" in err
     assert out_csv.is_file()
+
+
+def test_open_run_rebuilds_a_run_with_overrides_and_writes_nothing(cannon_run):
+    """The experiment scripts' view of a run: its config with KEY=VALUE overrides, logger off,
+    its episodes and policy loaded, not a byte of the run directory changed."""
+    from gpreps.config import open_run
+    from gpreps.loggers import NullLogger
+
+    before = digest(cannon_run)
+    tr = open_run(cannon_run, ["algorithm.learner.epsilon=0.7"])
+    assert tr.learner.epsilon == 0.7 and isinstance(tr.logger, NullLogger)
+    assert len(tr.store.episodes) == 20
+    saved = load_policy(cannon_run / "policy.pt")
+    assert torch.equal(tr.policy.a, saved.a) and torch.equal(tr.policy.Sigma, saved.Sigma)
+    del tr
+    assert digest(cannon_run) == before
