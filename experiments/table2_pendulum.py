@@ -9,7 +9,8 @@ far: an episode lasts until the pendulum falls) at which the evaluated ``eval_re
 policy mean from the run's fixed start states) is at least -100, -10 and -1.5. Printed and
 written (``table2_pendulum.md``, ``.csv``, and ``table2_pendulum.png``, the reward over the
 experience): per algorithm the median and the range over the seeds that got there, how many
-did, beside the paper's numbers. Output goes to the first sweep's folder unless ``--out``.
+did, beside the paper's numbers; and how many evaluations after a seed's first -1.5 fell below
+-1.5 again, of how many (summed over the seeds). Output goes to the first sweep's folder unless ``--out``.
 """
 
 from __future__ import annotations
@@ -50,6 +51,14 @@ def first_reached(rows: list[tuple[float, float]], limit: float) -> float:
     return next((s for s, r in rows if r >= limit), math.nan)
 
 
+def relapses(rows: list[tuple[float, float]], limit: float = LIMITS[-1]) -> tuple[int, int]:
+    """``(k, n)``: of the ``n`` evaluations after the first at ``limit`` or better, ``k`` fell
+    below it again (``(0, 0)`` where the limit was never reached)."""
+    i = next((i for i, (_, r) in enumerate(rows) if r >= limit), None)
+    later = [] if i is None else [r for _, r in rows[i + 1 :]]
+    return sum(r < limit for r in later), len(later)
+
+
 def table(runs) -> list[dict]:
     out = []
     for algorithm, seeds in sorted(runs.items()):
@@ -61,6 +70,8 @@ def table(runs) -> list[dict]:
             row[f"{limit:g}_min_s"] = min(got) if got else math.nan
             row[f"{limit:g}_max_s"] = max(got) if got else math.nan
             row[f"{limit:g}_reached"] = len(got)
+        k, n = (sum(x) for x in zip(*(relapses(rows) for rows in seeds)))
+        row["relapses"], row["after_balance"] = k, n
         row["final_reward_median"] = statistics.median(rows[-1][1] for rows in seeds)
         row["experience_max_s"] = max(rows[-1][0] for rows in seeds)
         out.append(row)
@@ -69,7 +80,8 @@ def table(runs) -> list[dict]:
 
 def markdown(rows: list[dict]) -> str:
     head = "| algorithm | seeds | " + " | ".join(f"R >= {x:g}: s (paper)" for x in LIMITS)
-    lines = [head + " | final R (median) |", "|" + " --- |" * (len(LIMITS) + 3)]
+    tail = f" | later evaluations below {LIMITS[-1]:g} | final R (median) |"
+    lines = [head + tail, "|" + " --- |" * (len(LIMITS) + 4)]
     for r in rows:
         cells = []
         for i, x in enumerate(LIMITS):
@@ -83,7 +95,7 @@ def markdown(rows: list[dict]) -> str:
         lines.append(
             f"| {r['algorithm']} | {r['seeds']} | "
             + " | ".join(cells)
-            + f" | {r['final_reward_median']:.3g} |"
+            + f" | {r['relapses']} of {r['after_balance']} | {r['final_reward_median']:.3g} |"
         )
     return "\n".join(lines)
 
