@@ -10,7 +10,8 @@ policy mean from the run's fixed start states) is at least -100, -10 and -1.5. P
 written (``table2_pendulum.md``, ``.csv``, and ``table2_pendulum.png``, the reward over the
 experience): per algorithm the median and the range over the seeds that got there, how many
 did, beside the paper's numbers; and how many evaluations after a seed's first -1.5 fell below
--1.5 again, of how many (summed over the seeds). Output goes to the first sweep's folder unless ``--out``.
+-1.5 again, of how many (summed over the seeds). Output goes to the first sweep's folder unless
+``--out``.
 """
 
 from __future__ import annotations
