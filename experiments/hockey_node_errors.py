@@ -118,11 +118,11 @@ def main(argv=None) -> dict[int, dict[str, dict]]:
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir")
-    ap.add_argument("--fit", default="40,80", help="comma-separated episode counts to fit on")
-    ap.add_argument("--heldout", type=int, default=20)
-    ap.add_argument("--trajectories", type=int, default=10)
-    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--set", action="append", default=[], help="KEY=VALUE config override")
+    ap.add_argument("--fit", default="40,80", help="comma-separated episode counts to fit on")
+    ap.add_argument("--heldout", type=int, default=20, help="real plays predicted per fit")
+    ap.add_argument("--trajectories", type=int, default=10, help="predictions per play")
+    ap.add_argument("--seed", type=int, default=0, help="of the predictions' noise")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     tr = open_run(a.run_dir, a.set)  # the run's store and last checkpoint; nothing written
