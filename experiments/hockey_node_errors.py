@@ -15,7 +15,9 @@ real plays (their contexts and omegas: what the run really did next), L times ea
   after the first puck-puck contact (in its contact frame; the learned node where the real play
   had no contact): what is left is the slide node and the geometry between the nodes.
 
-Printed per variant: the travel error ``|d_pred - d|`` (m, d the recorded travel of the target
+Printed per fit: how many of the held-out plays hit, judged on the true pucks and on the
+recorded track the models learn from (they differ where the pucks are tracked). Printed per
+variant: the travel error ``|d_pred - d|`` (m, d the recorded travel of the target
 puck, averaged over the L predictions and the plays), the model's own error ``|d* - d_pred|``
 beside the real ``|d* - d|``, how often the predicted hit agrees with the real one, and the
 travel error on the plays that really missed d* by more than 0.3 m. The difference between two
@@ -60,6 +62,16 @@ def recorded_strike(task, outcome) -> torch.Tensor:
     state, idx = state_after_travel(outcome["shooter"], fm.strike_distance)
     t = torch.where(idx >= 0, idx.to(state.dtype) * fm.control_dt, fm.episode_duration)
     return torch.cat([state, t[:, None]], -1)
+
+
+def hit_rates(task, outcome) -> tuple[float, float]:
+    """How many recorded plays hit, judged on the true pucks (the task's ``hit`` flag) and on
+    what the models learn from (the recorded ``shooter``/``target``: the camera's smoothed
+    track where the pucks are tracked, otherwise the same pucks)."""
+    thr = 2 * task.puck_radius + task.hit_tolerance
+    seen = task.min_distance({"shooter": outcome["shooter"], "target": outcome["target"]})
+    true = task.min_distance(task.true_pucks(outcome))
+    return float((true <= thr).double().mean()), float((seen <= thr).double().mean())
 
 
 def node_errors(task, graph, contexts, omegas, outcome, L: int, seed: int) -> dict[str, dict]:
@@ -147,11 +159,14 @@ def main(argv=None) -> dict[int, dict[str, dict]]:
         )
         c = torch.stack([e.context for e in held])
         om = torch.stack([e.omega for e in held])
-        res = node_errors(task, graph, c, om, stack_outcomes(held), a.trajectories, a.seed)
+        out = stack_outcomes(held)
+        res = node_errors(task, graph, c, om, out, a.trajectories, a.seed)
         results[F] = res
+        true_hit, seen_hit = hit_rates(task, out)
         print(
             f"{a.run_dir}: fitted on episodes 1-{F}, predicting {F + 1}-{F + len(held)} "
-            f"({a.trajectories} predictions each)"
+            f"({a.trajectories} predictions each); real hits {true_hit:.2f} on the true pucks, "
+            f"{seen_hit:.2f} on the recorded track"
         )
         print(
             "| nodes | travel error (m) | model's |d* - d| (m) | real |d* - d| (m) | hit agreement "

@@ -700,3 +700,6 @@ def test_node_errors_answer_from_the_recording(task, episodes):
         assert r["real_error"] == pytest.approx(float(real))
         assert 0 <= r["hit_agreement"] <= 1 and r["travel_error"] >= 0
     assert graph["strike"] is nodes["strike"]  # node_errors puts the learned nodes back
+    # untracked: the recorded track is the true pucks, and both rates are the task's hit flag
+    true_hit, seen_hit = ne.hit_rates(task, out)
+    assert true_hit == seen_hit == pytest.approx(float(task.flags(out, ctx)["hit"].mean()))
