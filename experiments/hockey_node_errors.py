@@ -10,7 +10,8 @@ real plays (their contexts and omegas: what the run really did next), L times ea
 
 - ``learned``: every node as fitted;
 - ``strike recorded``: the strike node answers with the recorded shooter state after
-  ``strike_distance`` m and its time (what ``node_data('strike')`` learns from), the rest learned;
+  ``strike_distance`` m and its time (``HockeyForwardModel.strike_states``, what
+  ``node_data('strike')`` learns from), the rest learned;
 - ``strike + collision recorded``: also the collision node answers with the recorded velocities
   after the first puck-puck contact (in its contact frame; the learned node where the real play
   had no contact): what is left is the slide node and the geometry between the nodes.
@@ -33,7 +34,6 @@ import torch
 
 from gpreps.data import stack_outcomes
 from gpreps.models.graph import KnownNode, Node
-from gpreps.tasks.hockey.forward_model import state_after_travel
 
 #: the plays counted as badly missed in the last column (m)
 FAR_MISS = 0.3
@@ -53,25 +53,13 @@ class Recorded(KnownNode):
         return torch.where(self.use[:, None, None].to(learned.device), rec, learned)
 
 
-def recorded_strike(task, outcome) -> torch.Tensor:
-    """The strike node's answer for each recorded play ``(N, 5)``: the shooter's first state at
-    least ``strike_distance`` m from its start and its time; the last state and the episode's
-    duration where it never got that far (then at rest: below ``strike_min_speed``, no
-    strike), as ``node_data('strike')`` writes it."""
-    fm = task.forward_model
-    state, idx = state_after_travel(outcome["shooter"], fm.strike_distance)
-    t = torch.where(idx >= 0, idx.to(state.dtype) * fm.control_dt, fm.episode_duration)
-    return torch.cat([state, t[:, None]], -1)
-
-
-def hit_rates(task, outcome) -> tuple[float, float]:
-    """How many recorded plays hit, judged on the true pucks (the task's ``hit`` flag) and on
+def hit_rates(task, contexts, outcome) -> tuple[float, float]:
+    """How many recorded plays hit (the task's ``hit`` flag), judged on the true pucks and on
     what the models learn from (the recorded ``shooter``/``target``: the camera's smoothed
     track where the pucks are tracked, otherwise the same pucks)."""
-    thr = 2 * task.puck_radius + task.hit_tolerance
-    seen = task.min_distance({"shooter": outcome["shooter"], "target": outcome["target"]})
-    true = task.min_distance(task.true_pucks(outcome))
-    return float((true <= thr).double().mean()), float((seen <= thr).double().mean())
+    seen = {"shooter": outcome["shooter"], "target": outcome["target"]}
+    true_hit, seen_hit = (task.flags(o, contexts)["hit"].mean() for o in (outcome, seen))
+    return float(true_hit), float(seen_hit)
 
 
 def node_errors(task, graph, contexts, omegas, outcome, L: int, seed: int) -> dict[str, dict]:
@@ -86,7 +74,7 @@ def node_errors(task, graph, contexts, omegas, outcome, L: int, seed: int) -> di
     hit_real = task.flags(outcome, contexts)["hit"] > 0
     far = err_real > FAR_MISS
     strike = Recorded(
-        "strike", recorded_strike(task, outcome), torch.ones_like(hit_real), graph["strike"]
+        "strike", fm.strike_states(outcome)[0], torch.ones_like(hit_real), graph["strike"]
     )
     ev = fm.collision_events(outcome)
     collision = Recorded("collision", ev["Y"], ev["hit"], graph["collision"])
@@ -162,7 +150,7 @@ def main(argv=None) -> dict[int, dict[str, dict]]:
         out = stack_outcomes(held)
         res = node_errors(task, graph, c, om, out, a.trajectories, a.seed)
         results[F] = res
-        true_hit, seen_hit = hit_rates(task, out)
+        true_hit, seen_hit = hit_rates(task, c, out)
         print(
             f"{a.run_dir}: fitted on episodes 1-{F}, predicting {F + 1}-{F + len(held)} "
             f"({a.trajectories} predictions each); real hits {true_hit:.2f} on the true pucks, "

@@ -17,7 +17,6 @@ pytest.importorskip("pytorch_kinematics")
 from gpreps.errors import ConfigError, NonFiniteError, ShapeError  # noqa: E402
 from gpreps.sim.hockey_scene import HockeyScene  # noqa: E402
 from gpreps.tasks.hockey import HockeyTask, hermite_upsample, quintic_profile  # noqa: E402
-from gpreps.tasks.hockey.forward_model import state_after_travel  # noqa: E402
 from gpreps.testing import check_task  # noqa: E402
 from tests.helpers import compose_config, rollouts  # noqa: E402
 
@@ -671,10 +670,10 @@ def test_node_errors_answer_from_the_recording(task, episodes):
     part = {k: v[fit] for k, v in out.items()}
     graph = gp_graph(iterations=5).fit(task.training_data(ctx[fit], omegas[fit], part))
     graph.to(dtype=torch.float32)
-    rec = ne.recorded_strike(task, out)
+    rec, moved = task.forward_model.strike_states(out)
     X, Y = task.node_data("strike", ctx, omegas, out)
-    moved = rec[:, 4] < task.forward_model.episode_duration
     assert torch.equal(rec[moved], Y) and torch.equal(omegas[moved].to(X), X)
+    assert bool((rec[~moved, 4] == task.forward_model.episode_duration).all())
 
     node = ne.Recorded("strike", rec, torch.ones(len(rec), dtype=torch.bool), graph["strike"])
     nodes = {**graph.nodes}
@@ -682,7 +681,7 @@ def test_node_errors_answer_from_the_recording(task, episodes):
     g = torch.Generator().manual_seed(0)
     pred = task.rollout(graph, ctx.float(), omegas.float(), 2, g)
     graph.nodes.update(nodes)
-    _, idx = state_after_travel(out["shooter"], task.forward_model.strike_distance)
+    _, idx = task.state_after_travel(out["shooter"], task.forward_model.strike_distance)
     for h in torch.nonzero(idx >= 0).flatten().tolist():
         at = pred["shooter"][h, :, idx[h]].double()
         assert torch.allclose(at, rec[h, :4].expand_as(at), atol=1e-4), h
@@ -691,15 +690,14 @@ def test_node_errors_answer_from_the_recording(task, episodes):
     x, noise = omegas.float()[:, None].expand(-1, 2, -1), torch.randn(len(rec), 2, 5, generator=g)
     assert torch.equal(off.sample(x, noise), graph["strike"].sample(x, noise))
 
-    res = ne.node_errors(
-        task, graph, ctx[10:], omegas[10:], {k: v[10:] for k, v in out.items()}, 2, 0
-    )
+    held = {k: v[10:] for k, v in out.items()}
+    res = ne.node_errors(task, graph, ctx[10:], omegas[10:], held, 2, 0)
     assert list(res) == ["learned", "strike recorded", "strike + collision recorded"]
-    real = (ctx[10:, 2] - task.travel({k: v[10:] for k, v in out.items()})).abs().mean()
+    real = (ctx[10:, 2] - task.travel(held)).abs().mean()
     for r in res.values():
         assert r["real_error"] == pytest.approx(float(real))
         assert 0 <= r["hit_agreement"] <= 1 and r["travel_error"] >= 0
     assert graph["strike"] is nodes["strike"]  # node_errors puts the learned nodes back
     # untracked: the recorded track is the true pucks, and both rates are the task's hit flag
-    true_hit, seen_hit = ne.hit_rates(task, out)
+    true_hit, seen_hit = ne.hit_rates(task, ctx, out)
     assert true_hit == seen_hit == pytest.approx(float(task.flags(out, ctx)["hit"].mean()))

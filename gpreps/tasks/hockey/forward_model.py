@@ -103,6 +103,16 @@ class HockeyForwardModel:
         tangent (n rotated by +90 degrees)."""
         return torch.stack([n, torch.stack([-n[..., 1], n[..., 0]], -1)], -2)
 
+    def strike_states(self, outcome: Outcome) -> tuple[torch.Tensor, torch.Tensor]:
+        """The strike node's answer for each recorded episode ``(N, 5)``: the shooter's first
+        state at least ``strike_distance`` m from its start and that sample's time (x, y, vx,
+        vy, t); where it never got that far, its last state (at rest) and the episode's
+        duration. And ``moved (N,)``: whether it got that far."""
+        state, idx = state_after_travel(outcome["shooter"], self.strike_distance)
+        moved = idx >= 0
+        t = torch.where(moved, idx.to(state.dtype) * self.control_dt, self.episode_duration)
+        return torch.cat([state, t[:, None]], -1), moved
+
     def collision_events(self, outcome: Outcome) -> dict[str, torch.Tensor]:
         """The first puck-puck contact of recorded episodes ``(N, ...)``: ``hit (N,)`` bool,
         ``X (N, 2)`` (the shooter's velocity relative to the target at the sample before the
@@ -168,13 +178,10 @@ class HockeyForwardModel:
         """
         shooter, target = outcome["shooter"], outcome["target"]
         if name == "strike":
-            state, idx = state_after_travel(shooter, self.strike_distance)
-            t = (idx.to(state.dtype) * self.control_dt)[:, None]
-            moved = idx >= 0
+            Y, moved = self.strike_states(outcome)
             if not bool(moved.any()):
-                t = torch.full_like(t, self.episode_duration)
-                return omegas.to(state.dtype), torch.cat([state, t], -1)
-            return omegas[moved].to(state.dtype), torch.cat([state, t], -1)[moved]
+                return omegas.to(Y.dtype), Y
+            return omegas[moved].to(Y.dtype), Y[moved]
         if name == "slide":
             m = self.model_stride
             T = shooter.shape[-2] - 1
