@@ -615,8 +615,9 @@ class Trainer:
     def collect(self, indices: range) -> list[Episode]:
         """Run and store the real episodes ``indices``, each on disk before the next starts.
 
-        A task with ``batch_execution`` (a simulator) runs them as one batch, then stores them
-        one by one; a physical system runs one at a time.
+        A task with ``batch_execution`` (a simulator) runs them as one batch (with
+        ``item_generators`` each episode on its own generator, else on the first episode's),
+        then stores them one by one; a physical system runs one at a time.
         """
         if not getattr(self.task, "batch_execution", False) or len(indices) < 2:
             out = []
@@ -628,9 +629,14 @@ class Trainer:
         draws = [self._draw(i) for i in indices]
         contexts = torch.stack([d[0] for d in draws])
         omegas = torch.stack([d[1] for d in draws])
-        outcome = self.task.simulate(contexts, omegas, draws[0][2])
+        last = draws[-1][2]
+        if getattr(self.task, "item_generators", False):
+            last = torch.Generator().set_state(last.get_state())  # the check's copy, unused
+            outcome = self.task.simulate(contexts, omegas, [d[2] for d in draws])
+        else:
+            outcome = self.task.simulate(contexts, omegas, draws[0][2])
         if not self._batch_checked:
-            self._check_batch(contexts[-1], omegas[-1], draws[-1][2], outcome)
+            self._check_batch(contexts[-1], omegas[-1], last, outcome)
         return [
             self._store(
                 i,
@@ -644,8 +650,8 @@ class Trainer:
 
     def _check_batch(self, context, omega, gen, outcome: Mapping) -> None:
         """``batch_execution``'s promise, checked on the run's first batch before any of it is
-        stored: its last episode run alone (``execute``, on that episode's own generator, which
-        the batch does not use) gives the batch's outcome for it. One more simulated episode
+        stored: its last episode run alone (``execute``, on that episode's own generator as the
+        batch found it) gives the batch's outcome for it. One more simulated episode
         per run; a broken promise is a ConfigError naming the field, and nothing is stored."""
         one, _ = self.task.execute(context, omega, gen)
         name = type(self.task).__name__

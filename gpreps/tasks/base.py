@@ -30,7 +30,7 @@ class Task(ABC):
     generator)``, ``reward(outcome, contexts)``, ``error(outcome, contexts)``. May override:
     ``execute`` (one real episode: a physical robot's; it still needs ``simulate`` for the
     evaluation, docs/real_robot.md), ``episode_duration``, ``batch_execution``,
-    ``outcome_depends_on_context``, ``sample_contexts``, ``eval_contexts``, ``eval_sets``,
+    ``item_generators``, ``outcome_depends_on_context``, ``sample_contexts``, ``eval_contexts``, ``eval_sets``,
     ``flags``, ``metrics``, ``reward_terms``, ``figure``. The constructor takes the context box
     (``context_names``, ``context_low``, ``context_high``) and ``eval_grid`` from the YAML.
 
@@ -202,14 +202,23 @@ class Task(ABC):
     #: seconds of real experience one episode costs (for experience-based curves)
     episode_duration: float = 0.0
 
-    #: True promises a noise-free simulator: the Trainer then runs the new episodes of an update
-    #: as one ``simulate`` call with the first episode's generator, ``execute`` not called and
-    #: each episode counted ``episode_duration`` seconds, and stores them one by one. A noisy
-    #: batch would not repeat after a resume (the first episode differs), so a noisy task (an
-    #: instance may set it from its noise in ``__init__``) and a physical system leave it False.
-    #: The Trainer checks the promise on a run's first batch, before storing any of it: its
-    #: last episode run alone with ``execute`` must give the batch's outcome for it.
+    #: True promises a simulator whose batch equals its items: the Trainer then runs the new
+    #: episodes of an update as one ``simulate`` call, ``execute`` not called and each episode
+    #: counted ``episode_duration`` seconds, and stores them one by one. Noise-free, the batch
+    #: runs with the first episode's generator. A noisy task sets it only with
+    #: ``item_generators`` (each episode's noise from its own generator, so a batch repeats
+    #: after a resume whichever episode it starts at); otherwise it leaves it False (an instance
+    #: may set it from its noise in ``__init__``), as does a physical system. The Trainer checks
+    #: the promise on a run's first batch, before storing any of it: its last episode run alone
+    #: with ``execute`` (on that episode's generator) must give the batch's outcome for it.
     batch_execution: bool = False
+
+    #: True promises that ``simulate`` also takes ``generator`` as a sequence of B generators,
+    #: item k drawing all its noise from ``generator[k]`` alone, so that item k equals
+    #: ``execute(contexts[k], omegas[k], generator[k])`` exactly, noise included
+    #: (:func:`randn_per_item` draws such noise). The Trainer then runs a noisy task's episodes
+    #: as batches too (``batch_execution``), each with its own generator.
+    item_generators: bool = False
 
     # -- scoring (batched over any leading shape) ----------------------------------------
     @abstractmethod
@@ -345,6 +354,25 @@ class ModelBasedTask(Task):
 
 # ---------------------------------------------------------------------------------------
 # helpers shared by tasks
+
+
+def randn_per_item(
+    generator: torch.Generator | Sequence[torch.Generator] | None,
+    shape: Sequence[int],
+    dtype: torch.dtype = torch.float64,
+) -> torch.Tensor:
+    """Standard normal noise of ``shape`` ``(B, ...)`` for a ``simulate`` batch: drawn from
+    ``generator`` whole, or, where it is a sequence of ``B`` generators (a task with
+    ``item_generators``), item k's ``shape[1:]`` from ``generator[k]`` alone, the numbers a
+    batch of one would draw from it."""
+    if generator is None or isinstance(generator, torch.Generator):
+        return torch.randn(tuple(shape), generator=generator, dtype=dtype)
+    gens = list(generator)
+    if not shape or len(gens) != shape[0]:
+        raise ShapeError(
+            f"{len(gens)} generators for a batch of shape {tuple(shape)}: one per item"
+        )
+    return torch.stack([torch.randn((1, *shape[1:]), generator=g, dtype=dtype)[0] for g in gens])
 
 
 def min_distance_to_path(

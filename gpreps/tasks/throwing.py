@@ -41,7 +41,8 @@ the target).
 
 Stochastic release (the journal's experiment): ``release_noise`` = alpha adds Gaussian noise of
 std alpha (7.5 cm, 7.5 cm, 30 cm/s, 30 cm/s) to the ball's state (x, y, vx, vy) as it leaves the
-hand (from the simulation's generator; 0, the default, is the noise-free task).
+hand (from the simulation's generator, or item k's from ``generator[k]``: ``item_generators``, so
+the Trainer runs noisy throws as batches too; 0, the default, is the noise-free task).
 
 Release: the ball leaves the hand at exactly t_r: the joint state at t_r is interpolated
 linearly within its control step (`state_at`), so the landing, and the reward, are continuous
@@ -85,7 +86,13 @@ from gpreps.policies.controllers import PDController
 from gpreps.policies.dmp import DMP, DMPParameters
 from gpreps.policies.upper import LinearGaussianPolicy
 from gpreps.sim.planar_chain import PlanarChain
-from gpreps.tasks.base import ModelBasedTask, Outcome, ball_path_error, before_landing
+from gpreps.tasks.base import (
+    ModelBasedTask,
+    Outcome,
+    ball_path_error,
+    before_landing,
+    randn_per_item,
+)
 
 BALANCE_MEASURES = ("com", "capture_point", "cop")
 """Balance measures (``balance`` in the task YAML: the ``fell`` flag; module docstring)."""
@@ -121,7 +128,8 @@ def landing_x(ball: torch.Tensor) -> torch.Tensor:
 
 class ThrowingTask(ModelBasedTask):
     outcome_depends_on_context = False
-    batch_execution = True  # a noise-free simulator (not with release_noise: see __init__)
+    batch_execution = True  # a batch equals its items, noise included (item_generators)
+    item_generators = True  # release noise: item k's from generator[k] (randn_per_item)
     model_nodes = ("dynamics", "release", "flight")
 
     def __init__(
@@ -250,7 +258,6 @@ class ThrowingTask(ModelBasedTask):
         if not (math.isfinite(release_noise) and release_noise >= 0):
             raise ConfigError(f"release_noise={release_noise!r} must be finite and >= 0")
         self.release_noise = float(release_noise)
-        self.batch_execution = self.release_noise == 0  # batched episodes only without noise
         self.episode_duration = float(duration)
 
     # -- sizes -------------------------------------------------------------------------
@@ -391,7 +398,7 @@ class ThrowingTask(ModelBasedTask):
         b0 = self.hand_state(x_rel[..., :4], x_rel[..., 4:])
         if self.release_noise > 0:  # alpha (7.5 cm, 7.5 cm, 0.3 m/s, 0.3 m/s) N(0, I)
             std = self.release_noise * torch.tensor(RELEASE_NOISE_STD, dtype=b0.dtype)
-            b0 = b0 + std * torch.randn(b0.shape, generator=generator, dtype=b0.dtype)
+            b0 = b0 + std * randn_per_item(generator, b0.shape, b0.dtype)
         return {
             "q": x[..., :4],
             "qd": x[..., 4:],

@@ -41,8 +41,12 @@ Batched == per item
     ``execute`` (or, with ``batch_execution``, as one ``simulate`` batch) and evaluates with a
     batched ``simulate``.
 ``batch_execution``
-    Only for a noise-free simulator: the Trainer runs the batch with the first episode's
-    generator, so a noisy batch would not repeat after a resume.
+    Only for a noise-free simulator, or a noisy one with ``item_generators``: the Trainer runs a
+    plain batch with the first episode's generator, so a noisy batch would not repeat after a
+    resume.
+``item_generators``
+    ``simulate`` with a list of generators, one per item, gives item k exactly what
+    ``execute(contexts[k], omegas[k], generator[k])`` gives (a generator of the same seed).
 ``outcome_depends_on_context = False``
     The same omegas and generator give the same outcome under other contexts (REPS + extra
     context re-scores one real outcome for many contexts).
@@ -452,11 +456,13 @@ def check_task(
         noisy = not free or _outcome_diff(simulate(ctx, omegas, seed + 2), out1) is not None
         if free:
             context_diff = _outcome_diff(simulate(other, omegas, seed + 1), out1)
-    if noisy and getattr(task, "batch_execution", False):
+    per_item = bool(getattr(task, "item_generators", False))
+    if noisy and getattr(task, "batch_execution", False) and not per_item:
         raise AssertionError(
             "batch_execution=True needs a noise-free simulator (simulate changed with the "
             "generator): the Trainer runs the batch with the first episode's generator, so a "
-            "resumed run would not repeat it; set batch_execution = False"
+            "resumed run would not repeat it; set batch_execution = False (or draw each item's "
+            "noise from its own generator: item_generators = True)"
         )
     report["randomness"] = "ok"
     report["batch_execution"] = "ok"
@@ -508,6 +514,20 @@ def check_task(
                     f"{samples} draws each; {d})"
                 )
     report["batched simulate == per-item execute"] = "ok"
+
+    if per_item:  # item k of a batch on B generators == execute on a generator of k's seed
+        gens = [_gen(seed + 200 + k) for k in range(batch)]
+        out_items = _task_call("simulate with item_generators", task.simulate, ctx, omegas, gens)
+        for k in reversed(range(batch)):
+            one_k, _ = execute(k, seed + 200 + k)
+            _expect_same(
+                one_k,
+                _item(out_items, k),
+                f"item_generators=True: item {k} of simulate on one generator per item must "
+                f"equal execute on a generator of the same seed (its noise from generator[{k}] "
+                "alone: gpreps.tasks.base.randn_per_item)",
+            )
+        report["item_generators"] = "ok"
 
     if context_diff is not None:
         raise AssertionError(

@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from gpreps.errors import ConfigError
+from gpreps.errors import ConfigError, ShapeError
 from gpreps.tasks.throwing import ThrowingTask, landing_x
 from gpreps.testing import check_task
 from tests.helpers import compose_config
@@ -402,11 +402,11 @@ def test_yaml_holds_every_constant_with_the_code_defaults():
 
 def test_release_noise_has_the_journals_std_and_comes_from_the_generator():
     """release_noise = alpha: the ball's state at release gets N(0, alpha^2 (7.5 cm, 7.5 cm,
-    0.3 m/s, 0.3 m/s)^2) noise from the simulation's generator; the task is then no longer
-    batch-executed (its episodes are not noise-free)."""
+    0.3 m/s, 0.3 m/s)^2) noise from the simulation's generator, or item k's from generator[k]
+    (item_generators: the noisy task's batch is its items, so it is batch-executed too)."""
     # one RK4 step per control period (the noise is added at release, whatever the integration)
     clean, noisy = ThrowingTask(substeps=1), ThrowingTask(substeps=1, release_noise=0.5)
-    assert clean.batch_execution and not noisy.batch_execution
+    assert clean.batch_execution and noisy.batch_execution and noisy.item_generators
     n = 400
     ctx = torch.zeros(n, 2, dtype=torch.float64) + torch.tensor([10.0, 2.0], dtype=torch.float64)
     om = clean.initial_omega().expand(n, -1)
@@ -419,6 +419,56 @@ def test_release_noise_has_the_journals_std_and_comes_from_the_generator():
     torch.testing.assert_close(again, b, rtol=0, atol=0)
     with pytest.raises(ConfigError, match="release_noise"):
         ThrowingTask(release_noise=-1.0)
+    # one generator per item: item k is what a batch of one draws from a generator of its seed
+    gens = [torch.Generator().manual_seed(7 + k) for k in range(3)]
+    batch = noisy.simulate(ctx[:3], om[:3], gens)
+    for k in range(3):
+        one, _ = noisy.execute(ctx[k], om[k], torch.Generator().manual_seed(7 + k))
+        for field, v in one.items():
+            torch.testing.assert_close(batch[field][k], v)  # up to the batch's round-off
+    assert not torch.equal(batch["ball"][0], batch["ball"][1])  # each its own noise
+    with pytest.raises(ShapeError, match="2 generators for a batch of shape"):
+        noisy.simulate(ctx[:3], om[:3], gens[:2])
+
+
+def test_noisy_throws_run_as_a_batch_and_store_what_one_by_one_would(tmp_path):
+    """With release noise the real throws of an update run as one batch, each on its own
+    generator: the stored episodes are those of the same run executed throw by throw
+    (batch_execution off), up to the batch's round-off. (One batch: after a REPS update of a
+    few episodes, round-off is enough to change the next policy.)"""
+    from gpreps.config import build_trainer
+
+    cfg = compose_config(
+        [
+            "task=throwing",
+            "task.substeps=1",
+            "task.release_noise=1.0",
+            "algorithm=reps",
+            "logger=none",
+            "trainer.progress=false",
+            "trainer.max_episodes=5",
+            "algorithm.initial_episodes=5",
+        ]
+    )
+    batched = build_trainer(cfg, tmp_path / "batched")
+    calls = []
+    batched.task.execute = lambda *a, _run=batched.task.execute: calls.append(1) or _run(*a)
+    batched.run()
+    assert len(calls) == 1  # the batch check's one throw alone, no episode executed alone
+    single = build_trainer(cfg, tmp_path / "single")
+    single.task.batch_execution = False
+    single.run()
+    a, b = batched.store.episodes, single.store.episodes
+    assert len(a) == len(b) == 5
+    for ea, eb in zip(a, b, strict=True):
+        assert torch.equal(ea.omega, eb.omega) and ea.reward == pytest.approx(eb.reward, rel=1e-9)
+        for field, v in ea.outcome.items():  # up to the batch's round-off
+            torch.testing.assert_close(v, eb.outcome[field])
+    balls = torch.stack([e.outcome["ball"][0] for e in a])
+    clean = ThrowingTask(substeps=1).simulate(
+        torch.stack([e.context for e in a]), torch.stack([e.omega for e in a])
+    )["ball"][:, 0]
+    assert bool(((balls - clean).abs() > 1e-3).all())  # every throw got its own release noise
 
 
 def test_true_nodes_reproduce_the_simulator_through_the_rollout(task, initial_throws):

@@ -121,6 +121,19 @@ class NoisyBatchExecution(CannonTask):
     batch_execution = True
 
 
+class ItemNoiseFromTheFirstGenerator(CannonTask):
+    """item_generators: promised, but a batch on one generator per item draws the whole batch's
+    noise from the first (item k's noise is not generator[k]'s)."""
+
+    batch_execution = True
+    item_generators = True
+
+    def simulate(self, contexts, omegas, generator=None):
+        if isinstance(generator, (list, tuple)):
+            generator = generator[0]
+        return super().simulate(contexts, omegas, generator)
+
+
 class BatchUsesTheFirstSpeed(CannonTask):
     """batch_execution: a noise-free simulator whose batch launches every item at the first
     item's speed (a batch differs from its items run one by one)."""
@@ -260,6 +273,13 @@ def changes_noisy_batch(bug, ok):
     return _differs(_ball(bug, c, w, 1), _ball(bug, c, w, 2))
 
 
+def changes_item_noise(bug, ok):
+    c, w = inputs(ok)
+    alone = torch.stack([bug.execute(c[k], w[k], gen(10 + k))[0]["ball"] for k in range(len(c))])
+    batch = bug.simulate(c, w, [gen(10 + k) for k in range(len(c))])["ball"]
+    return _differs(batch, alone)
+
+
 def changes_batch(bug, ok):
     c, w = inputs(ok)
     one = torch.stack([bug.execute(c[k], w[k], gen(1))[0]["ball"] for k in range(len(c))])
@@ -341,6 +361,12 @@ PLANTED = [
     (EvalGridOffTheBox, changes_eval_box, r"^Contexts: eval_contexts left the context box"),
     (EvalContextsFloat32, changes_eval_dtype, r"^Contexts: eval_contexts gave torch.float32"),
     (NoisyBatchExecution, changes_noisy_batch, r"^batch_execution=True needs a noise-free"),
+    (
+        ItemNoiseFromTheFirstGenerator,
+        changes_item_noise,
+        r"^item_generators=True: item [1-9] of simulate on one generator per item must equal "
+        r"execute on a generator of the same seed",
+    ),
     (
         BatchUsesTheFirstSpeed,
         changes_batch,
