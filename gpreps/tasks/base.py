@@ -30,9 +30,10 @@ class Task(ABC):
     generator)``, ``reward(outcome, contexts)``, ``error(outcome, contexts)``. May override:
     ``execute`` (one real episode: a physical robot's; it still needs ``simulate`` for the
     evaluation, docs/real_robot.md), ``episode_duration``, ``batch_execution``,
-    ``item_generators``, ``outcome_depends_on_context``, ``sample_contexts``, ``eval_contexts``, ``eval_sets``,
-    ``flags``, ``metrics``, ``reward_terms``, ``figure``. The constructor takes the context box
-    (``context_names``, ``context_low``, ``context_high``) and ``eval_grid`` from the YAML.
+    ``item_generators``, ``outcome_depends_on_context``, ``sample_contexts``,
+    ``eval_contexts``, ``eval_sets``, ``flags``, ``metrics``, ``reward_terms``, ``figure``.
+    The constructor takes the context box (``context_names``, ``context_low``,
+    ``context_high``) and ``eval_grid`` from the YAML.
 
     What a task promises; each method's docstring says more:
 
