@@ -10,6 +10,7 @@ source:
   _target_: gpreps.sources.pilco.PilcoDynamics
   max_points: 100          # transitions in the GP at most (subset of data: O(E^2 N^2) per step)
   iterations: 100          # L-BFGS iterations of the evidence
+  max_snr: null            # soft bound on each output's sf / sn (the PILCO reference code curbs it at 500); null: none
   subset: random           # which transitions when there are more: random (uniform over all) | recent
                            # (recent: the random-policy data fell out of the GP and PILCO oscillated)
                            # | last_and_random (the last episode's, at most half, and uniform over the rest)

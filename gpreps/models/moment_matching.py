@@ -328,6 +328,7 @@ class SEGP:
         *,
         prior_mean: str = "zero",
         noise_floor: float = 1e-6,
+        max_snr: float | None = None,
         init: tuple | None = None,
     ) -> SEGP:
         """Fit all outputs at once by maximising ``sum_a log p(y_a | X)`` with L-BFGS.
@@ -335,7 +336,13 @@ class SEGP:
         ``X (N, D)``, ``Y (N, E)`` in raw units; ``iterations``: L-BFGS iterations (strong
         Wolfe line search). ``prior_mean``: ``"zero"`` (PILCO) or ``"data"`` (the target mean,
         fixed). The noise variance is kept ``>= noise_floor * y_scale_a^2`` (``y_scale^2``: the
-        mean square of ``y_a - c_a``) so the Cholesky of ``K + sn2 I`` cannot fail. ``init``:
+        mean square of ``y_a - c_a``) so the Cholesky of ``K + sn2 I`` cannot fail.
+        ``max_snr``: a soft bound on each output's signal-to-noise ratio ``sf_a / sn_a`` (the
+        penalty ``sum_a (log(sf_a / sn_a) / log(max_snr))^30`` added to the negative evidence,
+        as in the PILCO reference code's hyper-parameter curb): the evidence of near noise-free
+        data (a simulator) drives ``sn2`` to the floor, ``K + sn2 I`` towards singular and
+        ``beta`` to large alternating weights, and the moment matching's ``E[g g^T] - M M^T``
+        then cancels to round-off (negative predicted variances); None: no bound. ``init``:
         raw-unit ``(log_ell, log_sf2, log_sn2)`` to start from instead of
         :meth:`initial_hyperparameters`. Returns the fitted :class:`SEGP` (detached).
         """
@@ -346,6 +353,8 @@ class SEGP:
             raise ConfigError(f"iterations={iterations!r} is out of range: it must be >= 0")
         if not noise_floor > 0:
             raise ConfigError(f"noise_floor={noise_floor!r} is out of range: it must be > 0")
+        if max_snr is not None and not (math.isfinite(max_snr) and max_snr > 1):
+            raise ConfigError(f"max_snr={max_snr!r} is out of range: it must be > 1 (or None)")
         mean, x_shift, x_scale, y_scale = cls._standardisation(X, Y, prior_mean)
         Xs = (X - x_shift) / x_scale
         Ys = (Y - mean) / y_scale
@@ -386,7 +395,10 @@ class SEGP:
 
         def objective():
             log_sn2 = torch.log(noise_floor + theta.exp())
-            return -_lml(Xs, Ys, zero, log_ell, log_sf2, log_sn2).sum() / N
+            loss = -_lml(Xs, Ys, zero, log_ell, log_sf2, log_sn2).sum()
+            if max_snr is not None:  # log(sf / sn) = (log sf2 - log sn2) / 2
+                loss = loss + ((0.5 * (log_sf2 - log_sn2) / math.log(max_snr)) ** 30).sum()
+            return loss / N
 
         best = {"loss": math.inf, "values": [p.detach().clone() for p in params]}
 

@@ -9,8 +9,9 @@ learner :class:`gpreps.learners.pilco.PILCO`, which optimises the controller thr
 ``(x_t, u_t) -> x_{t+1} - x_t``, at most ``max_points`` of them (a subset-of-data GP, since the
 moment matching costs ``O(E^2 N^2)`` per step: a uniform random subset of all transitions by
 default; the most recent ones let the random policy's data drop out and PILCO oscillated
-between balancing and falling). It hands the fitted model to the learner as
-``SampleSet.model``; it draws no ``(s, omega, R)`` samples.
+between balancing and falling), each output's signal-to-noise ratio bounded softly by
+``max_snr`` where set (:meth:`SEGP.fit <gpreps.models.moment_matching.SEGP.fit>`). It hands
+the fitted model to the learner as ``SampleSet.model``; it draws no ``(s, omega, R)`` samples.
 
 :class:`PilcoModel` predicts the state distribution over the task's horizon by moment matching,
 from the start Gaussian ``N(start_mean, start_cov)``. One step:
@@ -35,6 +36,7 @@ Shapes: ``D`` state, ``U`` action, ``T`` steps, ``W`` omega, ``N`` GP training p
 
 from __future__ import annotations
 
+import math
 import time
 
 import torch
@@ -149,12 +151,23 @@ class PilcoDynamics(SampleSource):
     :data:`SUBSETS`) and hands it over as ``SampleSet.model``
     (see the module docstring)."""
 
-    def __init__(self, max_points: int = 200, iterations: int = 100, subset: str = "random"):
+    def __init__(
+        self,
+        max_points: int = 200,
+        iterations: int = 100,
+        subset: str = "random",
+        max_snr: float | None = None,
+    ):
         check_positive("algorithm.source.max_points", max_points)
         check_positive("algorithm.source.iterations", iterations)
         if subset not in SUBSETS:
             raise ConfigError(f"algorithm.source.subset={subset!r}: use one of {list(SUBSETS)}")
+        if max_snr is not None and not (math.isfinite(float(max_snr)) and float(max_snr) > 1):
+            raise ConfigError(
+                f"algorithm.source.max_snr={max_snr!r}: it must be a number > 1 (or null)"
+            )
         self.max_points, self.iterations, self.subset = int(max_points), int(iterations), subset
+        self.max_snr = None if max_snr is None else float(max_snr)
 
     def check(self, task) -> None:
         check_task(task)
@@ -180,7 +193,9 @@ class PilcoDynamics(SampleSource):
                 keep = torch.arange(X.shape[0] - self.max_points, X.shape[0])
             X, Y = X[keep], Y[keep]
         X, Y = X.to(torch.float64), Y.to(torch.float64)
-        gp = SEGP.fit(X, Y - X[:, : task.state_dim], iterations=self.iterations)
+        gp = SEGP.fit(
+            X, Y - X[:, : task.state_dim], iterations=self.iterations, max_snr=self.max_snr
+        )
         W = task.omega_dim
         return SampleSet(
             contexts=torch.zeros(0, 0, dtype=torch.float64),

@@ -145,6 +145,23 @@ def test_last_and_random_keeps_the_last_episodes_transitions():
         PilcoDynamics(subset="newest")
 
 
+def test_max_snr_reaches_the_dynamics_gp():
+    """algorithm.source.max_snr bounds the dynamics GP's sf / sn (the simulator's transitions
+    are noise-free: without it the evidence takes sf / sn far beyond); a bad value is named."""
+    task = short_task(saturation="none")
+    eps = episodes(task, n=4)
+    gen = torch.Generator().manual_seed(0)
+    snr = {}
+    for cap in (None, 50.0):
+        gp = PilcoDynamics(max_points=60, iterations=30, max_snr=cap).draw(
+            eps, task.initial_policy(), task, gen
+        ).model.gp
+        snr[cap] = (gp.sf2 / gp.sn2).sqrt()
+    assert (snr[50.0] < 100).all() and float(snr[None].max()) > 200, snr
+    with pytest.raises(ConfigError, match="algorithm.source.max_snr=0.5"):
+        PilcoDynamics(max_snr=0.5)
+
+
 class BreaksAtTheStart:
     """A stand-in model: the expected cost ``|theta - target|^2``, except that the prediction
     breaks down (NonFiniteError, as PilcoModel.predict raises it) at ``start`` itself."""

@@ -23,7 +23,7 @@ import gpytorch
 import pytest
 import torch
 
-from gpreps.errors import NonFiniteError, ShapeError
+from gpreps.errors import ConfigError, NonFiniteError, ShapeError
 from gpreps.models.moment_matching import (
     SEGP,
     expected_quadratic_cost,
@@ -172,6 +172,26 @@ def test_fit_is_equivariant_under_units_and_keeps_noise_floor():
     floor = 1e-6 * (Fd**2).mean(0)
     assert (gpd.sn2 >= floor * (1 - 1e-9)).all()
     assert torch.isfinite(gpd.beta).all() and torch.isfinite(gpd.iK).all()
+
+
+def test_max_snr_bounds_the_noise_free_fit_and_leaves_a_noisy_one():
+    """max_snr: noise-free data drive sf / sn to thousands without it and to about the bound
+    with it (a soft bound: within 2x); data whose real sf / sn is ~10 fit the same with it
+    (the penalty (log 10 / log 500)^30 ~ 1e-13 is nothing), at the stationary point of the
+    unpenalised evidence."""
+    X, F, Y = _smooth_data(5, 60, [0.1, 0.1])
+    free = SEGP.fit(X, F, iterations=80)
+    capped = SEGP.fit(X, F, iterations=80, max_snr=100.0)
+    snr = lambda gp: (gp.sf2 / gp.sn2).sqrt()  # noqa: E731
+    assert (snr(free) > 1000).all(), snr(free)
+    assert ((snr(capped) > 50) & (snr(capped) < 200)).all(), snr(capped)
+    noisy = SEGP.fit(X, Y, iterations=80)
+    noisy_capped = SEGP.fit(X, Y, iterations=80, max_snr=500.0)
+    assert (snr(noisy) < 100).all(), snr(noisy)
+    for a, b in ((noisy.log_ell, noisy_capped.log_ell), (noisy.sn2, noisy_capped.sn2)):
+        torch.testing.assert_close(a, b, rtol=1e-6, atol=1e-8)
+    with pytest.raises(ConfigError, match="max_snr=1.0 is out of range"):
+        SEGP.fit(X, Y, max_snr=1.0)
 
 
 # --------------------------------------------------------------------------- moment matching
