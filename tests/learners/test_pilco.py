@@ -153,9 +153,11 @@ def test_max_snr_reaches_the_dynamics_gp():
     gen = torch.Generator().manual_seed(0)
     snr = {}
     for cap in (None, 50.0):
-        gp = PilcoDynamics(max_points=60, iterations=30, max_snr=cap).draw(
-            eps, task.initial_policy(), task, gen
-        ).model.gp
+        gp = (
+            PilcoDynamics(max_points=60, iterations=30, max_snr=cap)
+            .draw(eps, task.initial_policy(), task, gen)
+            .model.gp
+        )
         snr[cap] = (gp.sf2 / gp.sn2).sqrt()
     assert (snr[50.0] < 100).all() and float(snr[None].max()) > 200, snr
     with pytest.raises(ConfigError, match="algorithm.source.max_snr=0.5"):
