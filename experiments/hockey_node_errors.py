@@ -2,7 +2,7 @@
 predicted with each node in turn answered by the recording.
 
     .venv/bin/python experiments/hockey_node_errors.py RUN_DIR [--fit 40,80] [--heldout 20] \
-        [--trajectories 10] [--seed 0] [--set KEY=VALUE ...]
+        [--trajectories 10] [--seed 0] [--set KEY=VALUE ...] [--model NAME]
 
 For each number F in ``--fit``, refits the run's forward-model graph on its first F stored
 episodes (as the update after episode F did, from scratch) and predicts the next ``--heldout``
@@ -14,7 +14,11 @@ real plays (their contexts and omegas: what the run really did next), L times ea
   ``node_data('strike')`` learns from), the rest learned;
 - ``strike + collision recorded``: also the collision node answers with the recorded velocities
   after the first puck-puck contact (in its contact frame; the learned node where the real play
-  had no contact): what is left is the slide node and the geometry between the nodes.
+  had no contact): what is left is the slide node and the geometry between the nodes. With the
+  journal's displacement node (``--set task.contact_model=displacement`` and the graph of
+  ``conf/model/hockey_displacement.yaml``, ``--model hockey_displacement``): ``strike +
+  displacement recorded``, the recorded displacement where the shooter came within
+  ``read_distance`` of the target.
 
 Printed per fit: how many of the held-out plays hit, judged on the true pucks and on the
 recorded track the models learn from (they differ where the pucks are tracked). Printed per
@@ -76,12 +80,16 @@ def node_errors(task, graph, contexts, omegas, outcome, L: int, seed: int) -> di
     strike = Recorded(
         "strike", fm.strike_states(outcome)[0], torch.ones_like(hit_real), graph["strike"]
     )
-    ev = fm.collision_events(outcome)
-    collision = Recorded("collision", ev["Y"], ev["hit"], graph["collision"])
+    if fm.contact_model == "displacement":  # the target's displacement where it was read
+        ev = fm.approach_events(contexts, outcome)
+        contact = Recorded("displacement", ev["Y"], ev["read"], graph["displacement"])
+    else:
+        ev = fm.collision_events(outcome)
+        contact = Recorded("collision", ev["Y"], ev["hit"], graph["collision"])
     variants = {
         "learned": {},
         "strike recorded": {"strike": strike},
-        "strike + collision recorded": {"strike": strike, "collision": collision},
+        f"strike + {contact.name} recorded": {"strike": strike, contact.name: contact},
     }
     cl = contexts[:, None].expand(-1, L, -1)
     graph.to(dtype=torch.float32)  # as the sample source rolls out
@@ -123,11 +131,12 @@ def main(argv=None) -> dict[int, dict[str, dict]]:
     ap.add_argument("--heldout", type=int, default=20, help="real plays predicted per fit")
     ap.add_argument("--trajectories", type=int, default=10, help="predictions per play")
     ap.add_argument("--seed", type=int, default=0, help="of the predictions' noise")
+    ap.add_argument("--model", help="another forward-model graph: conf/model/NAME.yaml")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    tr = open_run(a.run_dir, a.set)  # the run's store and last checkpoint; nothing written
+    tr = open_run(a.run_dir, a.set, model=a.model)  # the run's store; nothing written
     task, graph = tr.task, tr.source.graph
-    if "collision" not in getattr(task, "model_nodes", ()):
+    if "strike" not in getattr(task, "model_nodes", ()):
         raise SystemExit(f"hockey_node_errors: {a.run_dir} is not a hockey run")
     episodes = [e for e in tr.store.episodes if not e.failed]
     results = {}

@@ -447,13 +447,22 @@ def check_run_dir(run_dir: str | Path) -> Path:
     return run_dir
 
 
-def open_run(run_dir: str | Path, overrides: Sequence[str] = ()) -> Trainer:
+def open_run(
+    run_dir: str | Path, overrides: Sequence[str] = (), model: str | None = None
+) -> Trainer:
     """The Trainer of an existing run directory, to inspect it (the experiment scripts' model
     diagnostics): its ``.hydra/config.yaml`` with the dotlist ``overrides`` (``KEY=VALUE``,
-    YAML values) merged and the logger off. It opens the run's episode store and last
-    checkpoint; nothing is written unless it is run."""
+    YAML values) merged and the logger off; ``model``: the forward-model graph
+    ``conf/model/<model>.yaml`` in place of the run's (its fits in the checkpoint then not
+    loaded). It opens the run's episode store and last checkpoint; nothing is written unless it
+    is run."""
     cfg = OmegaConf.load(run_config_path(check_run_dir(run_dir)))
     cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
+    if model is not None:
+        from hydra import compose, initialize_config_dir
+
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+            cfg.model = compose("config", overrides=[f"model={model}"]).model
     cfg.logger = OmegaConf.create({"_target_": "gpreps.loggers.NullLogger"})
     return build_trainer(cfg, run_dir)
 

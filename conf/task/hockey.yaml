@@ -90,6 +90,10 @@ strike_min_speed: 0.05            # m/s: a predicted strike slower than this is 
 contact_margin: 0.0               # s around a puck-puck contact whose velocities the models skip: the
                                   # collision node reads them this far before / after and extrapolates
                                   # (linear: Coulomb friction), the slide node leaves those pairs out
+contact_model: collision          # the puck-puck node: collision (both velocities after the contact) |
+                                  # displacement (the journal's real-robot node: the target's displacement
+                                  # from the shooter's approach; with model=hockey_displacement)
+read_distance: 0.25               # m: the displacement node reads the shooter's approach this close to the target
 
 # -- the tracked observation (the real-robot pipeline, gpreps/sim/tracking.py) ---------------
 # enabled: the outcome's shooter/target are what a `rate` Hz camera sees (Gaussian noise of std

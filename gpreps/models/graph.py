@@ -264,11 +264,13 @@ class ForwardModelGraph:
     """Named nodes fitted together from the episode store.
 
     Args:
-        nodes: name -> Node (from YAML; each key must be a node the task's rollout uses).
+        nodes: name -> Node (from YAML; each key must be a node the task's rollout uses). A
+            node set to None (``null`` in YAML) is left out, so that a graph's YAML can derive
+            from another's and drop one of its nodes (``conf/model/hockey_displacement.yaml``).
     """
 
     def __init__(self, nodes: Mapping[str, Node]) -> None:
-        self.nodes = dict(nodes)
+        self.nodes = {name: node for name, node in nodes.items() if node is not None}
         for name, node in self.nodes.items():
             node.name = name
         self.fit_seconds: dict[str, float] = {}  # of the last fit, per node

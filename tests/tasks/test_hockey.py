@@ -701,3 +701,123 @@ def test_node_errors_answer_from_the_recording(task, episodes):
     # untracked: the recorded track is the true pucks, and both rates are the task's hit flag
     true_hit, seen_hit = ne.hit_rates(task, ctx, out)
     assert true_hit == seen_hit == pytest.approx(float(task.flags(out, ctx)["hit"].mean()))
+
+
+# -- the journal's displacement node (contact_model: displacement) ---------------------------
+def _displacement_model(task):
+    from gpreps.tasks.hockey.forward_model import HockeyForwardModel
+
+    return HockeyForwardModel(
+        task.scene,
+        task.control_dt,
+        task.steps,
+        model_stride=5,
+        strike_distance=0.2,
+        strike_min_speed=0.05,
+        contact_margin=0.0,
+        contact_model="displacement",
+        read_distance=0.25,
+    )
+
+
+def _first_read_by_search(shooter, g0, strike_idx, dt, radius, n=400):
+    """Brute force: the first of ``n`` points per recording interval, on the chord from each
+    sample with its velocity, within ``radius`` of ``g0`` from the strike sample on: (offset
+    across the velocity, velocity (2,)) or None."""
+    for k in range(max(int(strike_idx), 0), shooter.shape[0] - 1):
+        p, v = shooter[k, :2] - g0, shooter[k, 2:]
+        if float(v.norm()) == 0:
+            continue
+        t = torch.linspace(0, dt, n, dtype=p.dtype)[:, None]
+        close = ((p + t * v).norm(dim=-1) <= radius).nonzero()
+        if len(close):
+            at = p + t[int(close[0])] * v
+            e = v / v.norm()
+            return float(at[1] * e[0] - at[0] * e[1]), v
+    return None
+
+
+def test_displacement_node_reads_the_approach_and_the_recorded_displacement(task, episodes):
+    """approach_events against a brute-force search of each recorded chord: the offset across
+    the motion and the speed where the shooter first comes within read_distance, and the
+    target's recorded displacement in that frame (turned back: its last position); every hit
+    was read; node_data('displacement') is the read rows."""
+    ctx, omegas, out = episodes
+    fm = _displacement_model(task)
+    assert fm.nodes == ("strike", "slide", "displacement")
+    ev = fm.approach_events(ctx, out)
+    _, s_idx = task.state_after_travel(out["shooter"], 0.2)
+    hit = task.flags(out, ctx)["hit"] > 0
+    assert bool(hit.any()) and bool(ev["read"][hit].all())
+    for h in range(len(ctx)):
+        found = None
+        if s_idx[h] >= 0:
+            found = _first_read_by_search(
+                out["shooter"][h], ctx[h, :2], s_idx[h], task.control_dt, 0.25
+            )
+        assert (found is not None) == bool(ev["read"][h]), h
+        if found is None:
+            assert float(task.travel({"target": out["target"][h]})) < 1e-3  # never touched
+            continue
+        offset, v = found
+        assert float(ev["X"][h, 0]) == pytest.approx(offset, abs=2e-3)
+        assert float(ev["X"][h, 1]) == pytest.approx(float(v.norm()), rel=1e-9)
+        u = v / v.norm()
+        back = ev["Y"][h, 0] * u + ev["Y"][h, 1] * torch.stack([-u[1], u[0]])
+        torch.testing.assert_close(back + ctx[h, :2], out["target"][h, -1, :2])
+    X, Y = fm.node_data("displacement", ctx, omegas, out)
+    assert torch.equal(X, ev["X"][ev["read"]]) and torch.equal(Y, ev["Y"][ev["read"]])
+    # with no approach in the data: one pseudo-row of a wide pass that leaves the target
+    far = {**out, "shooter": out["shooter"].clone()}
+    far["shooter"][..., 1] -= 5.0
+    X0, Y0 = fm.node_data("displacement", ctx, omegas, far)
+    assert X0.shape == (1, 2) and torch.equal(Y0, torch.zeros(1, 2, dtype=Y0.dtype))
+
+
+def test_displacement_rollout_moves_the_target_by_the_recorded_displacement(task, episodes):
+    """The graph of conf/model/hockey_displacement.yaml (hockey's with the collision node
+    dropped), and a rollout with the strike and the displacement answered by the recording:
+    the target ends exactly where it really ended where the rollout read the approach, stays
+    where it did not, and starts at rest at its start; bad settings are named."""
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    from gpreps.config import CONF_DIR
+    from gpreps.tasks.hockey.forward_model import HockeyForwardModel
+
+    ne = _node_errors_module()
+    ctx, omegas, out = episodes
+    fm = _displacement_model(task)
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base=None):
+        cfg = compose("config", overrides=["model=hockey_displacement"]).model
+    for node in cfg.nodes.values():
+        if node is not None:
+            node.gp.iterations = 5
+    graph = instantiate(cfg)
+    assert list(graph.nodes) == ["strike", "slide", "displacement"]  # the null node left out
+    graph.fit({n: fm.node_data(n, ctx, omegas, out) for n in fm.nodes})
+    graph.to(dtype=torch.float64)
+    ev = fm.approach_events(ctx, out)
+    rec, _ = fm.strike_states(out)
+    everyone = torch.ones(len(ctx), dtype=torch.bool)
+    graph.nodes["strike"] = ne.Recorded("strike", rec, everyone, graph["strike"])
+    graph.nodes["displacement"] = ne.Recorded(
+        "displacement", ev["Y"], ev["read"], graph["displacement"]
+    )
+    pred = fm.rollout(graph, ctx, omegas, 2, torch.Generator().manual_seed(0))
+    d_pred, d_real = task.travel(pred), task.travel(out)
+    moved = (pred["target"][..., -1, :2] - ctx[:, None, :2]).norm(dim=-1) > 0
+    for h in range(len(ctx)):
+        if bool(ev["read"][h]) and bool(moved[h].all()):
+            torch.testing.assert_close(d_pred[h], d_real[h].expand(2))
+        elif not bool(ev["read"][h]):
+            assert float(d_pred[h].max()) <= float(d_real[h]) + 1e-3  # stays (or learned)
+    hit_read = ev["read"] & (d_real > 0.01)
+    assert bool(moved[hit_read].all())  # the rollout read every approach that moved it
+    start = pred["target"][..., 0, :2]
+    torch.testing.assert_close(start, ctx[:, None, :2].expand_as(start))
+    args = (task.scene, 0.01, 10, 5, 0.2, 0.05, 0.0)
+    with pytest.raises(ConfigError, match="contact_model='bounce' is unknown"):
+        HockeyForwardModel(*args, contact_model="bounce")
+    with pytest.raises(ConfigError, match="read_distance=0.05 must be more than 2 puck_radius"):
+        HockeyForwardModel(*args, read_distance=0.05)

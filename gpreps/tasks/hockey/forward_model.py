@@ -2,7 +2,11 @@
 
 Three nodes: ``strike`` (omega -> the shooter's state after ``strike_distance`` m and its time),
 ``slide`` (a puck's free motion over ``model_stride`` control steps, both pucks) and
-``collision`` (the first puck-puck contact in its contact frame).
+``collision`` (the first puck-puck contact in its contact frame). With ``contact_model:
+displacement`` (``conf/model/hockey_displacement.yaml``) the journal version's real-robot node
+``displacement`` takes the place of ``collision``: the target's whole displacement from the
+shooter's approach (its offset from the target and its speed where it first comes within
+``read_distance`` m of it), no contact detected in the recording, no target slide predicted.
 :meth:`HockeyForwardModel.node_data` cuts recorded episodes into each node's training data;
 :meth:`HockeyForwardModel.rollout` chains the fitted nodes into predicted plays on the
 recording grid. The outcome depends on the context (the target starts at (b_x, b_y)).
@@ -51,6 +55,10 @@ class HockeyForwardModel:
 
     nodes = ("strike", "slide", "collision")
 
+    #: the puck-puck node: ``collision`` (both velocities after the contact) or
+    #: ``displacement`` (the target's displacement from the shooter's approach)
+    CONTACT_MODELS = ("collision", "displacement")
+
     def __init__(
         self,
         scene: HockeyScene,
@@ -60,7 +68,16 @@ class HockeyForwardModel:
         strike_distance: float,
         strike_min_speed: float,
         contact_margin: float,
+        contact_model: str = "collision",
+        read_distance: float = 0.25,
     ) -> None:
+        if contact_model not in self.CONTACT_MODELS:
+            raise ConfigError(
+                f"contact_model={contact_model!r} is unknown: use one of "
+                f"{list(self.CONTACT_MODELS)}"
+            )
+        self.contact_model = contact_model
+        self.nodes = ("strike", "slide", contact_model)  # the graph's nodes, in this order
         self.scene = scene
         self.control_dt = float(control_dt)
         self.steps = int(steps)
@@ -79,14 +96,21 @@ class HockeyForwardModel:
         self.contact_margin_steps = int(round(float(contact_margin) / self.control_dt))
         if not self.strike_distance > 0:
             raise ConfigError(f"strike_distance={strike_distance!r} must be > 0 (m)")
+        self.read_distance = float(read_distance)
+        if not (math.isfinite(self.read_distance) and self.read_distance > 2 * self.puck_radius):
+            raise ConfigError(
+                f"read_distance={read_distance!r} must be more than 2 puck_radius = "
+                f"{2 * self.puck_radius} m: the approach is read before the pucks can touch"
+            )
 
     def _touch(
-        self, p: torch.Tensor, v: torch.Tensor, horizon: float
+        self, p: torch.Tensor, v: torch.Tensor, horizon: float, radius: float | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """When the relative motion ``p + t v`` (``(..., 2)`` each) first reaches ``2
-        puck_radius`` within ``[0, horizon]``: ``(t (...), touches (...))``; ``t = 0`` where the
-        pucks already overlap, the time of closest approach where they do not touch."""
-        R = 2 * self.puck_radius
+        """When the relative motion ``p + t v`` (``(..., 2)`` each) first reaches ``radius``
+        (default ``2 puck_radius``: the pucks touch) within ``[0, horizon]``: ``(t (...),
+        touches (...))``; ``t = 0`` where it is already within, the time of closest approach
+        where it does not get there."""
+        R = 2 * self.puck_radius if radius is None else radius
         a = (v * v).sum(-1).clamp_min(1e-12)
         b = (p * v).sum(-1)
         c = (p * p).sum(-1) - R * R
@@ -158,6 +182,43 @@ class HockeyForwardModel:
         Y = torch.cat([(F @ s1[:, 2:, None])[..., 0], (F @ g1[:, 2:, None])[..., 0]], -1)
         return {"hit": hit, "X": X, "Y": Y, "after": after}
 
+    @staticmethod
+    def _approach_frame(v: torch.Tensor) -> torch.Tensor:
+        """The approach frame ``(..., 2, 2)``: rows the direction of ``v`` and its +90 degree
+        turn."""
+        e = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        return torch.stack([e, torch.stack([-e[..., 1], e[..., 0]], -1)], -2)
+
+    def approach_events(self, contexts, outcome: Outcome) -> dict[str, torch.Tensor]:
+        """The displacement node's data of recorded episodes ``(N, ...)``: where the shooter
+        first comes within ``read_distance`` of the target's start (the context's (b_x, b_y))
+        after its strike, ``read (N,)`` bool, ``X (N, 2)`` (its offset from the target across its
+        direction of motion, and its speed, there) and ``Y (N, 2)`` (the target's displacement,
+        last recorded position minus start, in that approach frame: along, across). The state
+        between two samples moves on from the first with its velocity, as the rollout's chord
+        (:meth:`_touch`)."""
+        shooter, target = outcome["shooter"], outcome["target"]
+        g0 = contexts[..., :2].to(shooter)
+        _, s_idx = state_after_travel(shooter, self.strike_distance)
+        p = shooter[..., :-1, :2] - g0[:, None]  # (N, T, 2)
+        v = shooter[..., :-1, 2:]
+        t, crosses = self._touch(p, v, self.control_dt, self.read_distance)
+        T = p.shape[-2]
+        after = torch.arange(T, device=p.device)[None] >= s_idx.clamp_min(0)[:, None]
+        crosses = crosses & after & (s_idx >= 0)[:, None] & (v.norm(dim=-1) > 0)
+        read = crosses.any(-1)
+        k = crosses.to(torch.uint8).argmax(-1)
+
+        def at(x):
+            return x.gather(-2, k[:, None, None].expand(-1, 1, x.shape[-1]))[:, 0]
+
+        tk, pk, vk = at(t[..., None])[:, 0], at(p), at(v)
+        F = self._approach_frame(vk)
+        offset = (F[:, 1] * (pk + tk[:, None] * vk)).sum(-1)
+        X = torch.stack([offset, vk.norm(dim=-1)], -1)
+        Y = (F @ (target[:, -1, :2] - g0)[..., None])[..., 0]
+        return {"read": read, "X": X, "Y": Y}
+
     def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
         """Training data of node ``name`` from N recorded episodes (fields ``(N, ...)``):
 
@@ -174,7 +235,11 @@ class HockeyForwardModel:
           velocity relative to the resting target in the contact frame ``(2)`` -> both pucks'
           velocities after it in that frame ``(4)``; with no contact in the episodes, one
           pseudo-observation of a frictionless head-on hit (restitution ``puck_restitution^2``,
-          as PyBullet combines it) so that the node can be fitted.
+          as PyBullet combines it) so that the node can be fitted;
+        - ``displacement`` (with ``contact_model: displacement``): the shooter's approach ->
+          the target's displacement (:meth:`approach_events`), from the episodes where the
+          shooter came within ``read_distance`` of the target; with none, one
+          pseudo-observation of a pass well wide of it that leaves the target where it is.
         """
         shooter, target = outcome["shooter"], outcome["target"]
         if name == "strike":
@@ -229,6 +294,12 @@ class HockeyForwardModel:
                 Y = torch.tensor([[-(1 - e) / 2, 0.0, -(1 + e) / 2, 0.0]], dtype=shooter.dtype)
                 return X, Y
             return ev["X"][ev["hit"]], ev["Y"][ev["hit"]]
+        if name == "displacement" and self.contact_model == "displacement":
+            ev = self.approach_events(contexts, outcome)
+            if not bool(ev["read"].any()):
+                X = torch.tensor([[self.read_distance, 1.0]], dtype=shooter.dtype)
+                return X, torch.zeros(1, 2, dtype=shooter.dtype)
+            return ev["X"][ev["read"]], ev["Y"][ev["read"]]
         raise KeyError(f"HockeyTask has no forward-model node {name!r} ({self.nodes})")
 
     def scene_restitution(self) -> float:
@@ -266,39 +337,47 @@ class HockeyForwardModel:
         jc = torch.full((M, L), -1, dtype=torch.long, device=o["device"])
         tc, v_in = torch.zeros(M, L, **o), zero2.clone()
         touch_s, touch_g, v_s, v_g = zero2.clone(), zero2.clone(), zero2.clone(), zero2.clone()
-        S, G = [s], [g]
-        slide, collision = graph["slide"], graph["collision"]
-        for j in range(Ns):
-            nxt = slide.sample(torch.stack([s, g]), noise[j + 1, :, ..., :4])
-            s_next, g_next = nxt[0], torch.where(hit[..., None], nxt[1], g)
-            s_next = torch.where(struck[..., None], s_next, s)
-            # the shooter's chord relative to the resting target
-            p = s[..., :2] - g[..., :2]
-            v = (s_next[..., :2] - s[..., :2]) / Dt
-            t, touches = self._touch(p, v, Dt)
-            new = touches & ~hit & struck
-            at = s[..., :2] + t[..., None] * v
-            n = (at - g[..., :2]) / (at - g[..., :2]).norm(dim=-1, keepdim=True).clamp_min(1e-12)
-            F = self._frame(n)
-            out = collision.sample((F @ v[..., None])[..., 0], noise[-1, 0, ..., :4])
-            Ft = F.transpose(-1, -2)
-            vs = (Ft @ out[..., :2, None])[..., 0]
-            vg = (Ft @ out[..., 2:, None])[..., 0]
-            rest = (Dt - t)[..., None]
-            s_hit = torch.cat([at + vs * rest, vs], -1)
-            g_hit = torch.cat([g[..., :2] + vg * rest, vg], -1)
-            s_next = torch.where(new[..., None], s_hit, s_next)
-            g_next = torch.where(new[..., None], g_hit, g_next)
-            nn = new[..., None]
-            jc = torch.where(new, torch.full_like(jc, j), jc)
-            tc = torch.where(new, t, tc)
-            v_in = torch.where(nn, v, v_in)
-            touch_s, touch_g = torch.where(nn, at, touch_s), torch.where(nn, g[..., :2], touch_g)
-            v_s, v_g = torch.where(nn, vs, v_s), torch.where(nn, vg, v_g)
-            hit = hit | new
-            s, g = s_next, g_next
-            S.append(s)
-            G.append(g)
+        if self.contact_model == "displacement":
+            S, G = self._approach(graph, g, s, struck, noise, Dt, Ns)
+        else:
+            S, G = [s], [g]
+            slide, collision = graph["slide"], graph["collision"]
+            for j in range(Ns):
+                nxt = slide.sample(torch.stack([s, g]), noise[j + 1, :, ..., :4])
+                s_next, g_next = nxt[0], torch.where(hit[..., None], nxt[1], g)
+                s_next = torch.where(struck[..., None], s_next, s)
+                # the shooter's chord relative to the resting target
+                p = s[..., :2] - g[..., :2]
+                v = (s_next[..., :2] - s[..., :2]) / Dt
+                t, touches = self._touch(p, v, Dt)
+                new = touches & ~hit & struck
+                at = s[..., :2] + t[..., None] * v
+                n = (at - g[..., :2]) / (at - g[..., :2]).norm(dim=-1, keepdim=True).clamp_min(
+                    1e-12
+                )
+                F = self._frame(n)
+                out = collision.sample((F @ v[..., None])[..., 0], noise[-1, 0, ..., :4])
+                Ft = F.transpose(-1, -2)
+                vs = (Ft @ out[..., :2, None])[..., 0]
+                vg = (Ft @ out[..., 2:, None])[..., 0]
+                rest = (Dt - t)[..., None]
+                s_hit = torch.cat([at + vs * rest, vs], -1)
+                g_hit = torch.cat([g[..., :2] + vg * rest, vg], -1)
+                s_next = torch.where(new[..., None], s_hit, s_next)
+                g_next = torch.where(new[..., None], g_hit, g_next)
+                nn = new[..., None]
+                jc = torch.where(new, torch.full_like(jc, j), jc)
+                tc = torch.where(new, t, tc)
+                v_in = torch.where(nn, v, v_in)
+                touch_s, touch_g = (
+                    torch.where(nn, at, touch_s),
+                    torch.where(nn, g[..., :2], touch_g),
+                )
+                v_s, v_g = torch.where(nn, vs, v_s), torch.where(nn, vg, v_g)
+                hit = hit | new
+                s, g = s_next, g_next
+                S.append(s)
+                G.append(g)
         # on the recording grid, relative to the strike sample k0: m samples per model step
         SG = torch.cat([torch.stack(S, -2), torch.stack(G, -2)], -1)  # (M, L, Ns+1, 8)
         x = torch.arange(m, **o) / m
@@ -337,6 +416,40 @@ class HockeyForwardModel:
         # before the strike the shooter rests at its start
         shooter = torch.where((i < 0)[..., None], start[..., None, :], out[..., :4])
         return {"shooter": shooter, "target": out[..., 4:]}
+
+    def _approach(self, graph, g, s, struck, noise, Dt: float, Ns: int):
+        """The displacement variant's model steps (:meth:`rollout`): the ``slide`` node moves
+        the shooter; where its chord first comes within ``read_distance`` of the resting target,
+        the ``displacement`` node gives the target's displacement from its approach (offset
+        across its motion, speed), and the target moves there in the model step after the one
+        in which the shooter passes its closest approach (or at the end). The states ``S, G``:
+        lists of ``(M, L, 4)``, one per model step and the start."""
+        slide, disp = graph["slide"], graph["displacement"]
+        g0 = g[..., :2]
+        read = torch.zeros_like(struck)
+        jumped = torch.zeros_like(struck)
+        g_final = g0.clone()
+        S, G = [s], [g]
+        for j in range(Ns):
+            s_next = slide.sample(s[None], noise[j + 1, :1, ..., :4])[0]
+            s_next = torch.where(struck[..., None], s_next, s)
+            p = s[..., :2] - g0
+            v = (s_next[..., :2] - s[..., :2]) / Dt
+            t, crosses = self._touch(p, v, Dt, self.read_distance)
+            new = crosses & ~read & struck & (v.norm(dim=-1) > 0)
+            F = self._approach_frame(v)
+            offset = (F[..., 1, :] * (p + t[..., None] * v)).sum(-1)
+            y = disp.sample(torch.stack([offset, v.norm(dim=-1)], -1), noise[-1, 1, ..., :2])
+            moved = g0 + (F.transpose(-1, -2) @ y[..., None])[..., 0]
+            g_final = torch.where(new[..., None], moved, g_final)
+            read = read | new
+            gone = (s_next[..., :2] - g0) * v  # moving away from the target: passed it
+            G.append(torch.cat([torch.where(jumped[..., None], g_final, g0), g[..., 2:]], -1))
+            jumped = jumped | (read & (gone.sum(-1) >= 0))
+            s = s_next
+            S.append(s)
+        G[-1] = torch.cat([torch.where(read[..., None], g_final, g0), g[..., 2:]], -1)
+        return S, G
 
     @staticmethod
     def _hermite(S: torch.Tensor, x: torch.Tensor, Dt: float) -> torch.Tensor:

@@ -42,7 +42,8 @@ pucks recorded every ``control_dt``.
 Forward models (GPREPS, ``conf/model/hockey.yaml``): :meth:`HockeyTask.node_data` and
 :meth:`HockeyTask.rollout` are those of
 :class:`~gpreps.tasks.hockey.forward_model.HockeyForwardModel` (nodes ``strike``, ``slide``,
-``collision``).
+``collision``; with ``contact_model: displacement`` and ``model=hockey_displacement`` the
+journal's ``displacement`` node in place of ``collision``).
 
 Tracking (``tracking`` in the YAML, ``conf/task/hockey_tracked.yaml``;
 :mod:`gpreps.sim.tracking`): the recorded ``shooter``/``target`` are what a 30 Hz camera sees,
@@ -61,6 +62,7 @@ when the task is built, not with ``gpreps``.
 
 from __future__ import annotations
 
+import inspect
 import math
 from collections.abc import Mapping, Sequence
 from types import MappingProxyType
@@ -182,6 +184,8 @@ class HockeyTask(ModelBasedTask):
         strike_distance: float = 0.2,
         strike_min_speed: float = 0.05,
         contact_margin: float = 0.0,
+        contact_model: str = "collision",
+        read_distance: float = 0.25,
         # the tracked observation (the real-robot pipeline)
         tracking: Mapping = _TRACKING,
         **flat_scene,
@@ -294,7 +298,10 @@ class HockeyTask(ModelBasedTask):
             strike_distance=strike_distance,
             strike_min_speed=strike_min_speed,
             contact_margin=contact_margin,
+            contact_model=contact_model,
+            read_distance=read_distance,
         )
+        self.model_nodes = self.forward_model.nodes  # strike, slide and the contact model's
         self.tracking = tracking_options(tracking)
         if self.tracking["enabled"] and self.tracking["noise"] > 0:
             self.batch_execution = False  # noisy: each episode draws its own noise
@@ -302,9 +309,15 @@ class HockeyTask(ModelBasedTask):
     @classmethod
     def upgrade_saved_config(cls, task_config: dict) -> dict:
         """A saved config from before the ``scene:`` node with its scene nested as today's
-        (:func:`~gpreps.tasks.hockey.legacy.nest_flat_scene`): such a run resumes with today's
-        ``conf/task/hockey.yaml`` where the constants are the same."""
-        return nest_flat_scene(task_config)
+        (:func:`~gpreps.tasks.hockey.legacy.nest_flat_scene`), and one from before
+        ``contact_model`` with the collision node it ran with (``read_distance`` unused by it):
+        such a run resumes with today's ``conf/task/hockey.yaml`` where the constants are the
+        same."""
+        upgraded = nest_flat_scene(task_config)
+        if "contact_model" not in upgraded:
+            read = inspect.signature(cls.__init__).parameters["read_distance"].default
+            upgraded = {**upgraded, "contact_model": "collision", "read_distance": read}
+        return upgraded
 
     # -- sizes -------------------------------------------------------------------------
     @property
