@@ -19,7 +19,11 @@ and LQR-like episodes, a fixed random controller omega, both under ``torch.no_gr
 
 Both are timed alternately, ``--repeats`` times after a warm-up, on ``--threads`` threads;
 printed: the medians, the time per sampled trajectory and the ratio ``t_mm / t_per_trajectory``
-(how many sampled trajectories fit in one moment-matching prediction).
+(how many sampled trajectories fit in one moment-matching prediction). Beside them the
+moment matching's arithmetic floor (``floor_s``): per step, the ``P = E (E + 1) / 2`` output
+pairs' ``(N, N)`` exponents as one batched product of ``(N, D + 2)`` factors, their
+exponentials and the ``P`` products with ``beta`` (what ``SEGP.moment_match`` cannot do without),
+times the horizon: how much of a prediction is that arithmetic and how much the rest.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ from collections.abc import Sequence
 
 import torch
 
-__all__ = ["main", "measure"]
+__all__ = ["main", "measure", "report"]
 
 
 def _setup(points: int, seed: int):
@@ -72,11 +76,24 @@ def _sample(task, gp, omega: torch.Tensor, n: int, g: torch.Generator) -> torch.
     return x
 
 
+def _floor(gp, steps: int, g: torch.Generator) -> float:
+    """Seconds of ``steps`` times the moment matching's core arithmetic at ``gp``'s sizes (the
+    module docstring), once."""
+    P, N, D = gp.E * (gp.E + 1) // 2, gp.N, gp.D
+    left = torch.randn(P, N, D + 2, generator=g, dtype=torch.float64) * 0.3
+    right = torch.randn(P, N, D + 2, generator=g, dtype=torch.float64) * 0.3
+    beta = torch.randn(P, N, 1, generator=g, dtype=torch.float64)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        torch.bmm(left, right.transpose(-1, -2)).exp_() @ beta
+    return time.perf_counter() - t0
+
+
 def measure(points=200, trajectories=1000, repeats=5, threads=1, seed=0) -> dict:
     torch.set_num_threads(threads)
     task, model, omega = _setup(points, seed)
     g = torch.Generator().manual_seed(seed + 1)
-    mm, smp = [], []
+    mm, smp, floor = [], [], []
     with torch.no_grad():
         model.predict(omega)
         _sample(task, model.gp, omega, trajectories, g)
@@ -87,6 +104,7 @@ def measure(points=200, trajectories=1000, repeats=5, threads=1, seed=0) -> dict
             t0 = time.perf_counter()
             _sample(task, model.gp, omega, trajectories, g)
             smp.append(time.perf_counter() - t0)
+            floor.append(_floor(model.gp, task.steps, g))
     t_mm, t_s = statistics.median(mm), statistics.median(smp)
     return {
         "points": points,
@@ -97,7 +115,23 @@ def measure(points=200, trajectories=1000, repeats=5, threads=1, seed=0) -> dict
         "sampling_s": t_s,
         "per_trajectory_s": t_s / trajectories,
         "trajectories_per_moment_matching": t_mm / (t_s / trajectories),
+        "floor_s": statistics.median(floor),
     }
+
+
+def report(r: dict, repeats: int) -> str:
+    """The printed lines of :func:`measure`'s result ``r`` (medians of ``repeats``)."""
+    return (
+        f"GP with N = {r['points']} points, horizon {r['horizon']} steps, {r['threads']} "
+        f"thread(s); medians of {repeats}:\n"
+        f"  one moment-matching prediction: {r['moment_matching_s'] * 1e3:.1f} ms\n"
+        f"  {r['trajectories']} sampled trajectories: {r['sampling_s'] * 1e3:.1f} ms "
+        f"({r['per_trajectory_s'] * 1e6:.1f} us each)\n"
+        f"  sampled trajectories in the time of one moment-matching prediction: "
+        f"{r['trajectories_per_moment_matching']:.0f} (paper: 300 on a CPU)\n"
+        f"  of one prediction, the output pairs' exponentials and their products with beta "
+        f"alone: {r['floor_s'] * 1e3:.1f} ms ({r['floor_s'] / r['moment_matching_s']:.0%})"
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -113,15 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.json:
         print(json.dumps(r))
         return 0
-    print(
-        f"GP with N = {r['points']} points, horizon {r['horizon']} steps, {r['threads']} "
-        f"thread(s); medians of {a.repeats}:\n"
-        f"  one moment-matching prediction: {r['moment_matching_s'] * 1e3:.1f} ms\n"
-        f"  {r['trajectories']} sampled trajectories: {r['sampling_s'] * 1e3:.1f} ms "
-        f"({r['per_trajectory_s'] * 1e6:.1f} us each)\n"
-        f"  sampled trajectories in the time of one moment-matching prediction: "
-        f"{r['trajectories_per_moment_matching']:.0f} (paper: 300 on a CPU)"
-    )
+    print(report(r, a.repeats))
     return 0
 
 
