@@ -474,19 +474,24 @@ def check_task(
             raise AssertionError(f"execute's fields {sorted(one)} != simulate's {sorted(out1)}")
         return one, duration
 
-    if not noisy:
+    def each_item_alone(outcome, first_seed: int, rule):
+        """Every item executed alone on a generator of seed ``first_seed + k`` equals item k of
+        ``outcome`` (``rule(k)``: the message where not); item 0's outcome and duration."""
         for k in reversed(range(batch)):
-            one, duration = execute(k, seed + 100 + k)
-            _expect_same(
-                one,
-                _item(out1, k),
-                f"batched simulate must equal per-item execute (item {k} of a noise-free task"
-                + (
-                    "; batch_execution=True: the Trainer runs the real episodes as one batch)"
-                    if getattr(task, "batch_execution", False)
-                    else ")"
-                ),
-            )
+            one, duration = execute(k, first_seed + k)
+            _expect_same(one, _item(outcome, k), rule(k))
+        return one, duration
+
+    if not noisy:
+        batched = "; batch_execution=True: the Trainer runs the real episodes as one batch"
+        one, duration = each_item_alone(
+            out1,
+            seed + 100,
+            lambda k: (
+                f"batched simulate must equal per-item execute (item {k} of a noise-free "
+                f"task{batched if getattr(task, 'batch_execution', False) else ''})"
+            ),
+        )
     else:
         one, duration = execute(0, seed + 3)
         _expect_same(
@@ -518,15 +523,15 @@ def check_task(
     if per_item:  # item k of a batch on B generators == execute on a generator of k's seed
         gens = [_gen(seed + 200 + k) for k in range(batch)]
         out_items = _task_call("simulate with item_generators", task.simulate, ctx, omegas, gens)
-        for k in reversed(range(batch)):
-            one_k, _ = execute(k, seed + 200 + k)
-            _expect_same(
-                one_k,
-                _item(out_items, k),
-                f"item_generators=True: item {k} of simulate on one generator per item must "
-                f"equal execute on a generator of the same seed (its noise from generator[{k}] "
-                "alone: gpreps.tasks.base.randn_per_item)",
-            )
+        each_item_alone(
+            out_items,
+            seed + 200,
+            lambda k: (
+                f"item_generators=True: item {k} of simulate on one generator per item "
+                f"must equal execute on a generator of the same seed (its noise from "
+                f"generator[{k}] alone: gpreps.tasks.base.randn_per_item)"
+            ),
+        )
         report["item_generators"] = "ok"
 
     if context_diff is not None:
