@@ -19,6 +19,10 @@ optimisation starts over from zero gains; for a controller PILCO chose itself, w
 system has just run, the update keeps it (``kept_unpredictable`` 1 in the stats) and the next
 episode's data refit the model. Starting over from zero gains there sent a balancing
 controller to an unrelated optimum that fell on the real system (docs/results/table2_pendulum.md).
+Likewise, with ``keep_if_disputed`` set, where the refit model predicts the controller PILCO chose
+last to cost more than that controller's real episode did by more than ``keep_if_disputed``
+(the model contradicts what the real system has just shown), the update keeps it
+(``kept_disputed`` 1): an optimum of such a model sent balancing controllers back to falling.
 """
 
 from __future__ import annotations
@@ -50,6 +54,9 @@ class PILCO:
         exploration_std: the policy's std after an update (PILCO's controller is deterministic).
         max_gain_step: an update moves omega by at most this (L2 norm, in omega units): a guard
             against a step into a region the model has never seen.
+        keep_if_disputed: keep PILCO's own last controller where the refit model's predicted
+            cost of it exceeds its last real episode's cost by more than this (module
+            docstring); None: never.
     """
 
     def __init__(
@@ -58,6 +65,7 @@ class PILCO:
         exploration_std: float = 1e-3,
         max_gain_step: float = 1e4,
         cost: str = "saturating",
+        keep_if_disputed: float | None = None,
     ) -> None:
         if cost not in ("saturating", "quadratic"):
             raise ConfigError(
@@ -70,6 +78,9 @@ class PILCO:
         self.iterations = int(iterations)
         self.exploration_std = float(exploration_std)
         self.max_gain_step = float(max_gain_step)
+        if keep_if_disputed is not None:
+            check_positive("algorithm.learner.keep_if_disputed", keep_if_disputed)
+        self.keep_if_disputed = None if keep_if_disputed is None else float(keep_if_disputed)
 
     def init_policy(self, initial: LinearGaussianPolicy) -> LinearGaussianPolicy:
         if initial.context_dim != 0:
@@ -135,6 +146,16 @@ class PILCO:
             # for this episode rather than start over from zero gains, whose optimum the real
             # system had not seen (module docstring)
             return self._stats(initial_cost, float("inf"), 0.0, evaluations, seconds, t0, 1.0)
+        last = getattr(model, "last_cost", None)
+        if (
+            self.keep_if_disputed is not None
+            and last is not None
+            and self._own(policy)
+            and initial_cost > last + self.keep_if_disputed
+        ):  # the refit model contradicts the real episode the current controller just ran
+            return self._stats(
+                initial_cost, initial_cost, 0.0, evaluations, seconds, t0, 0.0, disputed=1.0
+            )
         opt.step(closure)
         if best["cost"] == float("inf") and bool(start.abs().sum() > 0):
             # the current controller's prediction already diverges: start over from zero gains
@@ -167,7 +188,7 @@ class PILCO:
         return bool(torch.equal(policy.Sigma.detach().cpu(), own))
 
     @staticmethod
-    def _stats(before, after, step, evaluations, seconds, t0, kept) -> dict:
+    def _stats(before, after, step, evaluations, seconds, t0, kept, disputed=0.0) -> dict:
         return {
             "predicted_cost_before": before,
             "predicted_cost": after,
@@ -176,6 +197,7 @@ class PILCO:
             **seconds,
             "opt_s": time.perf_counter() - t0,
             "kept_unpredictable": kept,
+            "kept_disputed": disputed,
         }
 
     def state_dict(self) -> dict:

@@ -100,8 +100,11 @@ def check_task(task) -> None:
 class PilcoModel:
     """A fitted dynamics GP and the task it predicts: what :class:`PILCO` optimises through."""
 
-    def __init__(self, gp: SEGP, task) -> None:
+    def __init__(self, gp: SEGP, task, last_cost: float | None = None) -> None:
         self.gp, self.task = gp, task
+        #: the task's cost (minus the reward) of the last real episode the model learned from:
+        #: what the controller that ran it really cost
+        self.last_cost = last_cost
 
     def predict(self, omega: torch.Tensor, steps: int | None = None):
         """Moment-matching prediction of the state Gaussians under the controller ``omega``
@@ -202,5 +205,5 @@ class PilcoDynamics(SampleSource):
             omegas=torch.zeros(0, W, dtype=torch.float64),
             returns=torch.zeros(0, dtype=torch.float64),
             info={"gp_points": float(X.shape[0]), "fit_s": time.perf_counter() - t0},
-            model=PilcoModel(gp, task),
+            model=PilcoModel(gp, task, last_cost=-float(episodes[-1].reward)),
         )

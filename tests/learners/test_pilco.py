@@ -200,6 +200,67 @@ def test_a_controller_the_refit_model_cannot_predict_is_kept_the_initial_one_res
     torch.testing.assert_close(initial.a, torch.ones(W, dtype=DT), rtol=0, atol=1e-4)
 
 
+class Quadratic:
+    """A stand-in model: the expected cost ``|theta - target|^2`` and the last real episode's
+    cost ``last_cost``."""
+
+    def __init__(self, target: torch.Tensor, last_cost: float) -> None:
+        self.target, self.last_cost = target.to(DT), last_cost
+
+    def expected_cost(self, theta: torch.Tensor, cost: str) -> torch.Tensor:
+        return ((theta - self.target) ** 2).sum()
+
+
+def test_a_controller_the_refit_model_disputes_is_kept_with_keep_if_disputed():
+    """keep_if_disputed = 1: PILCO's own controller predicted to cost more than its last real
+    episode + 1 stays (kept_disputed 1); within that margin, or without the option, or for the
+    task's initial policy, it is optimised; the source hands the last episode's cost over."""
+    task = short_task()
+    W = task.omega_dim
+    start, target = torch.full((W,), 2.0, dtype=DT), torch.ones(W, dtype=DT)
+    J = float(((start - target) ** 2).sum())  # the start's predicted cost
+
+    def own():
+        return LinearGaussianPolicy(
+            start.clone(), torch.zeros(W, 0, dtype=DT), 1e-6 * torch.eye(W, dtype=DT)
+        )
+
+    pilco = PILCO(iterations=20, exploration_std=1e-3, keep_if_disputed=1.0)
+    pilco.init_policy(task.initial_policy())
+    for last, kept in ((J - 1.5, True), (J - 0.5, False)):
+        policy = own()
+        stats = pilco.update(policy, None, None, None, model=Quadratic(target, last))
+        assert stats["kept_disputed"] == float(kept), last
+        assert stats["predicted_cost_before"] == pytest.approx(J)
+        torch.testing.assert_close(policy.a, start if kept else target, rtol=0, atol=1e-4)
+    plain = PILCO(iterations=20, exploration_std=1e-3)
+    plain.init_policy(task.initial_policy())
+    policy = own()
+    assert (
+        plain.update(policy, None, None, None, model=Quadratic(target, 0.0))["kept_disputed"] == 0
+    )
+    torch.testing.assert_close(policy.a, target, rtol=0, atol=1e-4)
+    initial = pilco.init_policy(task.initial_policy())
+    initial._set(start.clone(), initial.A, initial.Sigma)  # not PILCO's own: optimised
+    assert (
+        pilco.update(initial, None, None, None, model=Quadratic(target, 0.0))["kept_disputed"] == 0
+    )
+    with pytest.raises(ConfigError, match="keep_if_disputed"):
+        PILCO(keep_if_disputed=-1.0)
+    eps = episodes(short_task(saturation="none"), n=3)
+    model = (
+        PilcoDynamics(max_points=30, iterations=1)
+        .draw(
+            eps,
+            task.initial_policy(),
+            short_task(saturation="none"),
+            torch.Generator().manual_seed(0),
+        )
+        .model
+    )
+    assert model.last_cost == pytest.approx(-eps[-1].reward)
+
+
 def test_pilco_refuses_a_contextual_task_and_a_clipping_saturation():
     with pytest.raises(ConfigError, match="single-context.*2 context dimensions"):
         check_task(CannonTask())
