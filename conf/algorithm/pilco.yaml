@@ -6,7 +6,7 @@ learner:
   _target_: gpreps.learners.pilco.PILCO
   iterations: 50           # L-BFGS iterations per update
   exploration_std: 0.001   # the controller is deterministic after the first update
-  keep_if_disputed: null   # keep the last controller where the refit model predicts it to cost this much more than its real episode did; null: never
+  keep_if_disputed: null   # c: keep the last controller where its real episode cost < c and the refit model predicts > that + c; null: never
 source:
   _target_: gpreps.sources.pilco.PilcoDynamics
   max_points: 100          # transitions in the GP at most (subset of data: O(E^2 N^2) per step)

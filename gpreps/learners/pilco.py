@@ -19,10 +19,11 @@ optimisation starts over from zero gains; for a controller PILCO chose itself, w
 system has just run, the update keeps it (``kept_unpredictable`` 1 in the stats) and the next
 episode's data refit the model. Starting over from zero gains there sent a balancing
 controller to an unrelated optimum that fell on the real system (docs/results/table2_pendulum.md).
-Likewise, with ``keep_if_disputed`` set, where the refit model predicts the controller PILCO chose
-last to cost more than that controller's real episode did by more than ``keep_if_disputed``
-(the model contradicts what the real system has just shown), the update keeps it
-(``kept_disputed`` 1): an optimum of such a model sent balancing controllers back to falling.
+Likewise, with ``keep_if_disputed`` = c set, where the controller PILCO chose last cost less
+than c on its real episode and the refit model predicts it to cost more than that by over c (the
+model contradicts what the real system has just shown), the update keeps it (``kept_disputed``
+1): an optimum of such a model sent balancing controllers back to falling. A controller whose
+episode cost c or more (it fell) is optimised as ever.
 """
 
 from __future__ import annotations
@@ -54,9 +55,9 @@ class PILCO:
         exploration_std: the policy's std after an update (PILCO's controller is deterministic).
         max_gain_step: an update moves omega by at most this (L2 norm, in omega units): a guard
             against a step into a region the model has never seen.
-        keep_if_disputed: keep PILCO's own last controller where the refit model's predicted
-            cost of it exceeds its last real episode's cost by more than this (module
-            docstring); None: never.
+        keep_if_disputed: keep PILCO's own last controller where its last real episode cost
+            less than this and the refit model's predicted cost of it exceeds that by more than
+            this (module docstring); None: never.
     """
 
     def __init__(
@@ -151,8 +152,9 @@ class PILCO:
             self.keep_if_disputed is not None
             and last is not None
             and self._own(policy)
+            and last < self.keep_if_disputed
             and initial_cost > last + self.keep_if_disputed
-        ):  # the refit model contradicts the real episode the current controller just ran
+        ):  # the refit model contradicts the good real episode the current controller just ran
             return self._stats(
                 initial_cost, initial_cost, 0.0, evaluations, seconds, t0, 0.0, disputed=1.0
             )

@@ -212,13 +212,16 @@ class Quadratic:
 
 
 def test_a_controller_the_refit_model_disputes_is_kept_with_keep_if_disputed():
-    """keep_if_disputed = 1: PILCO's own controller predicted to cost more than its last real
-    episode + 1 stays (kept_disputed 1); within that margin, or without the option, or for the
-    task's initial policy, it is optimised; the source hands the last episode's cost over."""
+    """keep_if_disputed = 1: PILCO's own controller whose last real episode cost less than 1,
+    predicted to cost more than that + 1, stays (kept_disputed 1); within that margin, after an
+    episode that cost 1 or more (it fell), without the option, or for the task's initial policy,
+    it is optimised; the source hands the last episode's cost over."""
     task = short_task()
     W = task.omega_dim
-    start, target = torch.full((W,), 2.0, dtype=DT), torch.ones(W, dtype=DT)
+    target = torch.ones(W, dtype=DT)
+    start = target + (2.0 / W) ** 0.5  # predicted cost 2
     J = float(((start - target) ** 2).sum())  # the start's predicted cost
+    assert 1.5 < J < 2.5
 
     def own():
         return LinearGaussianPolicy(
@@ -227,7 +230,7 @@ def test_a_controller_the_refit_model_disputes_is_kept_with_keep_if_disputed():
 
     pilco = PILCO(iterations=20, exploration_std=1e-3, keep_if_disputed=1.0)
     pilco.init_policy(task.initial_policy())
-    for last, kept in ((J - 1.5, True), (J - 0.5, False)):
+    for last, kept in ((J - 1.5, True), (J - 0.5, False), (J + 5.0, False)):
         policy = own()
         stats = pilco.update(policy, None, None, None, model=Quadratic(target, last))
         assert stats["kept_disputed"] == float(kept), last
