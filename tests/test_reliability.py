@@ -209,6 +209,27 @@ def test_eval_extrapolates_only_when_asked(cannon_run, tmp_path, capsys):
     assert out_csv.is_file()
 
 
+def test_open_run_takes_another_forward_model_graph(tmp_path):
+    """open_run(model=NAME): conf/model/NAME.yaml's graph in place of the one the run was
+    started with (here: the cannon's own, without the run's override of a node's max_points)."""
+    from gpreps.config import open_run
+
+    d = tmp_path / "run"
+    args = ["task=cannon", "algorithm=gpreps", "trainer.progress=false", "logger=none"]
+    small = [
+        "algorithm.initial_episodes=3",
+        "algorithm.source.num_samples=20",
+        "algorithm.source.num_trajectories=2",
+        "model.nodes.flight.max_points=300",
+    ]
+    out = train_in_process(None, *args, *small, "trainer.max_episodes=4", f"hydra.run.dir={d}")
+    assert out.returncode == 0, out.stderr
+    before = digest(d)
+    assert open_run(d).source.graph["flight"].max_points == 300
+    assert open_run(d, model="cannon").source.graph["flight"].max_points == 2000
+    assert digest(d) == before
+
+
 def test_open_run_rebuilds_a_run_with_overrides_and_writes_nothing(cannon_run):
     """The experiment scripts' view of a run: its config with KEY=VALUE overrides, logger off,
     its episodes and policy loaded, not a byte of the run directory changed."""
