@@ -454,8 +454,8 @@ def open_run(
     diagnostics): its ``.hydra/config.yaml`` with the dotlist ``overrides`` (``KEY=VALUE``,
     YAML values) merged and the logger off; ``model``: the forward-model graph
     ``conf/model/<model>.yaml`` in place of the run's (the checkpoint's fits restored for the
-    nodes the two graphs share). It opens the run's episode store and last checkpoint; nothing is written unless it
-    is run."""
+    nodes the two graphs share). It opens the run's episode store and last checkpoint; nothing
+    is written unless it is run."""
     cfg = OmegaConf.load(run_config_path(check_run_dir(run_dir)))
     cfg = OmegaConf.merge(cfg, OmegaConf.from_dotlist(list(overrides)))
     if model is not None:
