@@ -629,14 +629,14 @@ class Trainer:
         draws = [self._draw(i) for i in indices]
         contexts = torch.stack([d[0] for d in draws])
         omegas = torch.stack([d[1] for d in draws])
-        last = draws[-1][2]
-        if getattr(self.task, "item_generators", False):
-            last = torch.Generator().set_state(last.get_state())  # the check's copy, unused
-            outcome = self.task.simulate(contexts, omegas, [d[2] for d in draws])
-        else:
-            outcome = self.task.simulate(contexts, omegas, draws[0][2])
+        gens = [d[2] for d in draws]
+        per_item = getattr(self.task, "item_generators", False)
+        check = None  # the last episode's generator as the batch finds it, for the check
         if not self._batch_checked:
-            self._check_batch(contexts[-1], omegas[-1], last, outcome)
+            check = torch.Generator().set_state(gens[-1].get_state()) if per_item else gens[-1]
+        outcome = self.task.simulate(contexts, omegas, gens if per_item else gens[0])
+        if check is not None:
+            self._check_batch(contexts[-1], omegas[-1], check, outcome)
         return [
             self._store(
                 i,

@@ -186,8 +186,7 @@ class HockeyForwardModel:
     def _approach_frame(v: torch.Tensor) -> torch.Tensor:
         """The approach frame ``(..., 2, 2)``: rows the direction of ``v`` and its +90 degree
         turn."""
-        e = v / v.norm(dim=-1, keepdim=True).clamp_min(1e-12)
-        return torch.stack([e, torch.stack([-e[..., 1], e[..., 0]], -1)], -2)
+        return HockeyForwardModel._frame(v / v.norm(dim=-1, keepdim=True).clamp_min(1e-12))
 
     def approach_events(self, contexts, outcome: Outcome) -> dict[str, torch.Tensor]:
         """The displacement node's data of recorded episodes ``(N, ...)``: where the shooter
@@ -331,59 +330,84 @@ class HockeyForwardModel:
         s = torch.where(struck[..., None], y[..., :4], start)
         t_strike = torch.where(struck, y[..., 4], torch.zeros_like(y[..., 4]))
         t_strike = t_strike.clamp(0.0, self.episode_duration)
-        zero2 = torch.zeros(M, L, 2, **o)
-        g = torch.cat([contexts[:, None, :2].to(**o).expand(M, L, 2), zero2], -1)
-        hit = torch.zeros(M, L, dtype=torch.bool, device=o["device"])
-        jc = torch.full((M, L), -1, dtype=torch.long, device=o["device"])
-        tc, v_in = torch.zeros(M, L, **o), zero2.clone()
-        touch_s, touch_g, v_s, v_g = zero2.clone(), zero2.clone(), zero2.clone(), zero2.clone()
+        g = torch.cat(
+            [contexts[:, None, :2].to(**o).expand(M, L, 2), torch.zeros(M, L, 2, **o)], -1
+        )
         if self.contact_model == "displacement":
             S, G = self._approach(graph, g, s, struck, noise, Dt, Ns)
+            contact = None
         else:
-            S, G = [s], [g]
-            slide, collision = graph["slide"], graph["collision"]
-            for j in range(Ns):
-                nxt = slide.sample(torch.stack([s, g]), noise[j + 1, :, ..., :4])
-                s_next, g_next = nxt[0], torch.where(hit[..., None], nxt[1], g)
-                s_next = torch.where(struck[..., None], s_next, s)
-                # the shooter's chord relative to the resting target
-                p = s[..., :2] - g[..., :2]
-                v = (s_next[..., :2] - s[..., :2]) / Dt
-                t, touches = self._touch(p, v, Dt)
-                new = touches & ~hit & struck
-                at = s[..., :2] + t[..., None] * v
-                n = (at - g[..., :2]) / (at - g[..., :2]).norm(dim=-1, keepdim=True).clamp_min(
-                    1e-12
-                )
-                F = self._frame(n)
-                out = collision.sample((F @ v[..., None])[..., 0], noise[-1, 0, ..., :4])
-                Ft = F.transpose(-1, -2)
-                vs = (Ft @ out[..., :2, None])[..., 0]
-                vg = (Ft @ out[..., 2:, None])[..., 0]
-                rest = (Dt - t)[..., None]
-                s_hit = torch.cat([at + vs * rest, vs], -1)
-                g_hit = torch.cat([g[..., :2] + vg * rest, vg], -1)
-                s_next = torch.where(new[..., None], s_hit, s_next)
-                g_next = torch.where(new[..., None], g_hit, g_next)
-                nn = new[..., None]
-                jc = torch.where(new, torch.full_like(jc, j), jc)
-                tc = torch.where(new, t, tc)
-                v_in = torch.where(nn, v, v_in)
-                touch_s, touch_g = (
-                    torch.where(nn, at, touch_s),
-                    torch.where(nn, g[..., :2], touch_g),
-                )
-                v_s, v_g = torch.where(nn, vs, v_s), torch.where(nn, vg, v_g)
-                hit = hit | new
-                s, g = s_next, g_next
-                S.append(s)
-                G.append(g)
+            S, G, contact = self._collide(graph, g, s, struck, noise, Dt, Ns)
         # on the recording grid, relative to the strike sample k0: m samples per model step
         SG = torch.cat([torch.stack(S, -2), torch.stack(G, -2)], -1)  # (M, L, Ns+1, 8)
         x = torch.arange(m, **o) / m
         fine = self._hermite(SG, x, Dt)  # (M, L, Ns, m, 8)
-        # the contact's step: straight lines before and after the touch
-        q = x * Dt  # (m,) times within the step
+        if contact is not None:
+            fine = self._contact_lines(SG, fine, contact, x * Dt)
+        fine = torch.cat([fine.reshape(M, L, Ns * m, 8), SG[..., -1:, :]], -2)
+        # shift to the episode's time: sample i is sample i - k0 after the strike
+        k0 = (t_strike / dt).round().long()
+        i = torch.arange(self.steps + 1, device=o["device"]) - k0[..., None]  # (M, L, T+1)
+        out = fine.gather(-2, i.clamp(0, Ns * m)[..., None].expand(M, L, self.steps + 1, 8))
+        # before the strike the shooter rests at its start
+        shooter = torch.where((i < 0)[..., None], start[..., None, :], out[..., :4])
+        return {"shooter": shooter, "target": out[..., 4:]}
+
+    def _collide(self, graph, g, s, struck, noise, Dt: float, Ns: int):
+        """The collision variant's model steps (:meth:`rollout`): the ``slide`` node moves both
+        pucks (the target rests until it is hit); the first touch is found on the shooter's
+        chord and the ``collision`` node gives both velocities after it. The states ``S, G``
+        (lists of ``(M, L, 4)``, the start and one per model step) and the contact: its model
+        step ``jc (M, L)`` (-1: none), time within it ``tc``, the shooter's velocity before it
+        ``v_in``, both touch points and both velocities after it."""
+        M, L = struck.shape
+        zero2 = torch.zeros_like(g[..., :2])
+        hit = torch.zeros_like(struck)
+        jc = torch.full((M, L), -1, dtype=torch.long, device=g.device)
+        tc, v_in = torch.zeros_like(zero2[..., 0]), zero2.clone()
+        touch_s, touch_g, v_s, v_g = zero2.clone(), zero2.clone(), zero2.clone(), zero2.clone()
+        S, G = [s], [g]
+        slide, collision = graph["slide"], graph["collision"]
+        for j in range(Ns):
+            nxt = slide.sample(torch.stack([s, g]), noise[j + 1, :, ..., :4])
+            s_next, g_next = nxt[0], torch.where(hit[..., None], nxt[1], g)
+            s_next = torch.where(struck[..., None], s_next, s)
+            # the shooter's chord relative to the resting target
+            p = s[..., :2] - g[..., :2]
+            v = (s_next[..., :2] - s[..., :2]) / Dt
+            t, touches = self._touch(p, v, Dt)
+            new = touches & ~hit & struck
+            at = s[..., :2] + t[..., None] * v
+            n = (at - g[..., :2]) / (at - g[..., :2]).norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            F = self._frame(n)
+            out = collision.sample((F @ v[..., None])[..., 0], noise[-1, 0, ..., :4])
+            Ft = F.transpose(-1, -2)
+            vs = (Ft @ out[..., :2, None])[..., 0]
+            vg = (Ft @ out[..., 2:, None])[..., 0]
+            rest = (Dt - t)[..., None]
+            s_hit = torch.cat([at + vs * rest, vs], -1)
+            g_hit = torch.cat([g[..., :2] + vg * rest, vg], -1)
+            s_next = torch.where(new[..., None], s_hit, s_next)
+            g_next = torch.where(new[..., None], g_hit, g_next)
+            nn = new[..., None]
+            jc = torch.where(new, torch.full_like(jc, j), jc)
+            tc = torch.where(new, t, tc)
+            v_in = torch.where(nn, v, v_in)
+            touch_s, touch_g = torch.where(nn, at, touch_s), torch.where(nn, g[..., :2], touch_g)
+            v_s, v_g = torch.where(nn, vs, v_s), torch.where(nn, vg, v_g)
+            hit = hit | new
+            s, g = s_next, g_next
+            S.append(s)
+            G.append(g)
+        return S, G, (jc, tc, v_in, touch_s, touch_g, v_s, v_g)
+
+    @staticmethod
+    def _contact_lines(SG: torch.Tensor, fine: torch.Tensor, contact, q: torch.Tensor):
+        """``fine`` (the Hermite grid, ``(M, L, Ns, m, 8)``) with the contact's model step
+        replaced by straight lines before and after the touch (``contact``: what
+        :meth:`_collide` returns; ``q (m,)``: the sample times within a step)."""
+        jc, tc, v_in, touch_s, touch_g, v_s, v_g = contact
+        M, L, Ns, m, _ = fine.shape
         before = (q < tc[..., None])[..., None]  # (M, L, m, 1)
         dq = (q - tc[..., None])[..., None]
         s0 = SG.gather(-2, jc.clamp_min(0)[..., None, None].expand(M, L, 1, 8))[..., 0, :4]
@@ -405,17 +429,9 @@ class HockeyForwardModel:
                 -1,
             ),
         )
-        steps = torch.arange(Ns, device=o["device"])
+        steps = torch.arange(Ns, device=fine.device)
         in_step = (steps == jc[..., None])[..., None, None]  # (M, L, Ns, 1, 1)
-        fine = torch.where(in_step, torch.cat([lin_s, lin_g], -1)[..., None, :, :], fine)
-        fine = torch.cat([fine.reshape(M, L, Ns * m, 8), SG[..., -1:, :]], -2)
-        # shift to the episode's time: sample i is sample i - k0 after the strike
-        k0 = (t_strike / dt).round().long()
-        i = torch.arange(self.steps + 1, device=o["device"]) - k0[..., None]  # (M, L, T+1)
-        out = fine.gather(-2, i.clamp(0, Ns * m)[..., None].expand(M, L, self.steps + 1, 8))
-        # before the strike the shooter rests at its start
-        shooter = torch.where((i < 0)[..., None], start[..., None, :], out[..., :4])
-        return {"shooter": shooter, "target": out[..., 4:]}
+        return torch.where(in_step, torch.cat([lin_s, lin_g], -1)[..., None, :, :], fine)
 
     def _approach(self, graph, g, s, struck, noise, Dt: float, Ns: int):
         """The displacement variant's model steps (:meth:`rollout`): the ``slide`` node moves
