@@ -18,7 +18,8 @@ over the contexts on the true simulator: a closer estimate of the best linear po
 (differentiable, torch) simulator, on fresh uniform contexts of the box each step, linear or
 (``--quadratic``) quadratic in the context, and reports the result on the oracle's contexts
 (for throwing: the evaluation grid, which the descent never sees): the best policy of each
-class that gradients find.
+class that gradients find. ``--every K --save FILE`` reports the descent on those contexts every K
+steps and writes its coefficients to FILE, for descents too long to wait for.
 """
 
 from __future__ import annotations
@@ -89,12 +90,24 @@ def refine(
 
 
 def descend(
-    task, start: torch.Tensor, steps: int, quadratic: bool, seed: int, lr: float, batch: int
+    task,
+    start: torch.Tensor,
+    steps: int,
+    quadratic: bool,
+    seed: int,
+    lr: float,
+    batch: int,
+    held_out: torch.Tensor | None = None,
+    every: int = 0,
+    save: str = "",
 ) -> torch.Tensor:
     """Adam on the policy mean's coefficients ``(F, W)`` (started at ``start``'s linear part,
     zero on the quadratic terms), maximising the mean reward on ``batch`` fresh contexts per
     step, differentiated through the simulator. Coefficients are in units of the initial
-    exploration std (per omega entry) over the context's spread (per feature)."""
+    exploration std (per omega entry) over the context's spread (per feature). Every ``every``
+    steps the current mean is reported on the ``held_out`` contexts (never descended on) and,
+    with ``save``, its coefficients are written there (``{"coef", "mid", "half", "quadratic",
+    "step"}``), so a long descent's progress survives it being stopped."""
     g = torch.Generator().manual_seed(seed)
     scale = task.initial_policy().Sigma.diagonal().sqrt().to(torch.float64)
     lo, hi = task.context_low.to(torch.float64), task.context_high.to(torch.float64)
@@ -120,10 +133,17 @@ def descend(
         if (k + 1) % 25 == 0 or k == 0:
             err = task.error(task.simulate(S, unit(S) @ coef.detach()), S).mean()
             print(
-                f"descent step {k + 1}: mean reward {float(r.mean()):.3f}, batch error "
+                f"descent step {k + 1}: mean reward {float(r.detach().mean()):.3f}, batch error "
                 f"{float(err):.3f} m, {time.perf_counter() - t0:.0f} s",
                 flush=True,
             )
+        if every and (k + 1) % every == 0:
+            coef = (coef0 + z * scale).detach()
+            if held_out is not None:
+                report(task, f"held-out contexts at step {k + 1}", unit(held_out) @ coef, held_out)
+            if save:
+                state = {"coef": coef, "mid": mid, "half": half, "quadratic": quadratic}
+                torch.save({**state, "step": k + 1}, save)
     coef = (coef0 + z * scale).detach()
     return lambda S: unit(S) @ coef
 
@@ -139,6 +159,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--quadratic", action="store_true", help="--descend a quadratic policy")
     ap.add_argument("--lr", type=float, default=0.05, help="--descend's step (exploration stds)")
     ap.add_argument("--batch", type=int, default=32, help="--descend's contexts per step")
+    ap.add_argument(
+        "--every", type=int, default=0, help="--descend: report on held-out contexts every K steps"
+    )
+    ap.add_argument("--save", default="", help="--descend: write the coefficients here then")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
@@ -169,7 +193,9 @@ def main(argv: list[str] | None = None) -> None:
         if not a.start_policy:  # the initial policy: the demonstration for every context
             init = task.initial_policy()
             start = torch.cat([init.a[None], init.A.T]).to(torch.float64)
-        mean = descend(task, start, a.descend, a.quadratic, a.seed, a.lr, a.batch)
+        mean = descend(
+            task, start, a.descend, a.quadratic, a.seed, a.lr, a.batch, S, a.every, a.save
+        )
         kind = "quadratic" if a.quadratic else "linear"
         report(task, f"{kind} policy mean after {a.descend} descent steps", mean(S), S)
     if a.refine:
