@@ -3,6 +3,8 @@
     python experiments/policy_class.py --task throwing              # the committed throwing oracle
     python experiments/policy_class.py --task hockey --omegas outputs/hockey_oracle/omegas.pt \\
         [--refine 40]
+    python experiments/policy_class.py --task hockey --set disc --start-policy RUN/policy.pt \\
+        --refine 60
 
 Fits an oracle's per-context omegas (``experiments/throwing_oracle.py --save-omegas`` or
 ``experiments/hockey_oracle.py --save-omegas``) by least squares in the context features, linear
@@ -13,7 +15,10 @@ distance to these omegas, which are one of many solutions per context), so these
 what the class can do from above. ``--refine G`` then runs G generations of CMA-ES on the linear
 policy's coefficients themselves (started at the least-squares fit or at ``--start-policy``'s
 mean, step ``--sigma`` in the task's initial exploration units), maximising the mean reward
-over the contexts on the true simulator: a closer estimate of the best linear policy.
+over the contexts on the true simulator: a closer estimate of the best linear policy. ``--set
+NAME`` takes one of the task's evaluation sets (hockey: ``disc``, ``journal``) as the contexts
+instead of an oracle's; refined on those same contexts, the result bounds the class's error on
+them from below only as far as CMA-ES finds the optimum.
 ``--descend N`` instead runs N steps of Adam on the policy mean's coefficients through the
 (differentiable, torch) simulator, on fresh uniform contexts of the box each step, linear or
 (``--quadratic``) quadratic in the context, and reports the result on the oracle's contexts
@@ -152,6 +157,11 @@ def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="throwing", help="a task YAML of conf/task")
     ap.add_argument("--omegas", default="", help="saved by an oracle's --save-omegas")
+    ap.add_argument(
+        "--set",
+        default="",
+        help="contexts: this eval set of the task (e.g. disc)",
+    )
     ap.add_argument("--refine", type=int, default=0, help="CMA-ES generations on the linear fit")
     ap.add_argument("--start-policy", default="", help="--refine from this policy.pt's mean")
     ap.add_argument("--sigma", type=float, default=0.1, help="--refine's initial step")
@@ -167,22 +177,30 @@ def main(argv: list[str] | None = None) -> None:
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     task = instantiate(OmegaConf.load(Path(CONF_DIR) / "task" / f"{a.task}.yaml"))
-    path = a.omegas or DEFAULT_OMEGAS.get(a.task)
-    if not path:
-        ap.error(f"--omegas is required for task {a.task!r}")
-    saved = torch.load(path, weights_only=False)
-    if "contexts" in saved:
-        S = saved["contexts"].to(torch.float64)
-    else:  # the throwing oracle keeps indices into the evaluation grid
-        S = task.eval_contexts()[torch.as_tensor(saved["targets"])]
-    W = saved["omegas"].to(torch.float64)
-    report(task, "oracle, one omega per context", W, S)
-    fits = {}
-    for name, quadratic in (("linear [1, s]", False), ("quadratic [1, s, s s^T]", True)):
-        X = features(S, quadratic)
-        fits[name] = torch.linalg.lstsq(X, W).solution
-        report(task, f"least-squares {name} policy mean", X @ fits[name], S)
-    start = fits["linear [1, s]"]
+    if a.set:  # a named evaluation set, no oracle: --start-policy is where --refine starts
+        sets = task.eval_sets()
+        if a.set not in sets:
+            ap.error(f"--set {a.set!r}: task {a.task!r} has the sets {sorted(sets)}")
+        if not a.start_policy:
+            ap.error("--set needs --start-policy")
+        S = sets[a.set].to(torch.float64)
+    else:
+        path = a.omegas or DEFAULT_OMEGAS.get(a.task)
+        if not path:
+            ap.error(f"--omegas or --set is required for task {a.task!r}")
+        saved = torch.load(path, weights_only=False)
+        if "contexts" in saved:
+            S = saved["contexts"].to(torch.float64)
+        else:  # the throwing oracle keeps indices into the evaluation grid
+            S = task.eval_contexts()[torch.as_tensor(saved["targets"])]
+        W = saved["omegas"].to(torch.float64)
+        report(task, "oracle, one omega per context", W, S)
+        fits = {}
+        for name, quadratic in (("linear [1, s]", False), ("quadratic [1, s, s s^T]", True)):
+            X = features(S, quadratic)
+            fits[name] = torch.linalg.lstsq(X, W).solution
+            report(task, f"least-squares {name} policy mean", X @ fits[name], S)
+        start = fits["linear [1, s]"]
     if a.start_policy:
         from gpreps.trainer import load_policy
 
