@@ -1,15 +1,13 @@
 """experiments/aggregate.py on a hand-made sweep: curves, values at episodes, no-fall thresholds."""
 
 import csv
-import importlib.util
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-spec = importlib.util.spec_from_file_location("aggregate", ROOT / "experiments" / "aggregate.py")
-aggregate = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(aggregate)
+from tests.experiments import experiment
+
+aggregate = experiment("aggregate")
 
 
 def job(sweep: Path, seed: int, rows: list[dict]) -> None:

@@ -1,17 +1,13 @@
 """experiments/hockey_distributions.py on hand-made hockey run directories."""
 
 import csv
-import importlib.util
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[2]
-spec = importlib.util.spec_from_file_location(
-    "hockey_distributions", ROOT / "experiments" / "hockey_distributions.py"
-)
-hd = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(hd)
+from tests.experiments import experiment
+
+hd = experiment("hockey_distributions")
 
 KEYS = ("eval", "eval_disc", "eval_journal")
 

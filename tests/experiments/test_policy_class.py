@@ -1,6 +1,5 @@
 """experiments/policy_class.py: gradient descent on the linear policy's coefficients."""
 
-import importlib.util
 from pathlib import Path
 
 import torch
@@ -8,24 +7,14 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from gpreps.config import CONF_DIR
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def load():
-    spec = importlib.util.spec_from_file_location(
-        "policy_class", ROOT / "experiments" / "policy_class.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.experiments import experiment
 
 
 def test_descent_aims_the_noise_free_cannon_and_saves_what_it_returns(tmp_path, capsys):
     """From the demonstration (one omega for every target) 20 Adam steps through the noise-free
     cannon cut the error on the held-out grid; the saved coefficients are the returned mean's,
     written at the last reporting step, and each report is printed."""
-    mod = load()
+    mod = experiment("policy_class")
     cfg = OmegaConf.load(Path(CONF_DIR) / "task" / "cannon.yaml")
     cfg.angle_noise, cfg.speed_noise = 0.0, 0.0
     task = instantiate(cfg)

@@ -1,14 +1,12 @@
 """experiments/table2_pendulum.py on a hand-made sweep: first experience at each reward limit."""
 
 import csv
-import importlib.util
 import math
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-spec = importlib.util.spec_from_file_location("table2", ROOT / "experiments" / "table2_pendulum.py")
-table2 = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(table2)
+from tests.experiments import experiment
+
+table2 = experiment("table2_pendulum")
 
 
 def job(sweep: Path, algorithm: str, seed: int, curve: list[tuple[float, float | str]]) -> None:

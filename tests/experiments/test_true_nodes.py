@@ -1,24 +1,12 @@
 """experiments/true_nodes.py: a GPREPS run with forward-model nodes replaced by the simulator."""
 
-import importlib.util
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[2]
-
-
-def load():
-    spec = importlib.util.spec_from_file_location(
-        "true_nodes", ROOT / "experiments" / "true_nodes.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.experiments import experiment
 
 
 def test_true_nodes_run_scores_the_samples_by_the_simulator(tmp_path, capsys):
     """The cannon with its two nodes replaced (noise-free launch): no model error is logged
     as a learned node's would be, the run learns, and the printed line names the nodes."""
-    mod = load()
+    mod = experiment("true_nodes")
     overrides = [
         "trainer.max_episodes=12",
         "algorithm.source.num_samples=60",
