@@ -1,18 +1,12 @@
 """Fault injection with real SIGKILLs of a training subprocess (experiments/kill_resume.py)."""
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "kill_resume.py"
+from tests.experiments import experiment
 
 
 def load():
-    spec = importlib.util.spec_from_file_location("kill_resume", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return experiment("kill_resume")
 
 
 @pytest.mark.slow  # ~75 s: a third of the default run

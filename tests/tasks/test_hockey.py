@@ -652,13 +652,9 @@ def test_the_disc_context_distribution_and_the_papers_evaluation_sets(task):
 
 # -- experiments/hockey_node_errors.py ---------------------------------------------------------
 def _node_errors_module():
-    import importlib.util
+    from tests.experiments import experiment
 
-    path = Path(__file__).resolve().parents[2] / "experiments" / "hockey_node_errors.py"
-    spec = importlib.util.spec_from_file_location("hockey_node_errors", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return experiment("hockey_node_errors")
 
 
 def test_node_errors_answer_from_the_recording(task, episodes):

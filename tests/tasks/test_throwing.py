@@ -324,14 +324,11 @@ def test_per_joint_initial_exploration(task):
 def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
     """experiments/throwing_model_bias.py refits a run's models and prints predicted beside
     true numbers, without writing into the run directory."""
-    import importlib.util
-    from pathlib import Path
-
     from omegaconf import OmegaConf
 
     from gpreps.config import build_trainer
+    from tests.experiments import experiment
 
-    root = Path(__file__).resolve().parents[2]
     small_gp = "{num_inducing: 8, approximation: fitc, iterations: 5}"
     overrides = [
         "task=throwing",
@@ -353,11 +350,7 @@ def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
     (run / ".hydra").mkdir()
     OmegaConf.save(cfg, run / ".hydra" / "config.yaml")
     before = sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*"))
-    spec = importlib.util.spec_from_file_location(
-        "throwing_model_bias", root / "experiments" / "throwing_model_bias.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = experiment("throwing_model_bias")
     mod.main([str(run), "--trajectories", "2", "--set", "model.nodes.dynamics.gp.num_inducing=6"])
     out = capsys.readouterr().out
     assert "4 episodes" in out and "simulator: reward" in out
