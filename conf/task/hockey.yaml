@@ -94,6 +94,9 @@ contact_model: collision          # the puck-puck node: collision (both velociti
                                   # displacement (the journal's real-robot node: the target's displacement
                                   # from the shooter's approach; with model=hockey_displacement)
 read_distance: 0.25               # m: the displacement node reads the shooter's approach this close to the target
+strike_inputs: omega              # the strike node's inputs: omega (the paper's: 15-D) | racket (how the
+                                  # DMP's desired blade meets the shooter puck, 7-D from omega by the arm's
+                                  # forward kinematics: HockeyTask.strike_features)
 
 # -- the tracked observation (the real-robot pipeline, gpreps/sim/tracking.py) ---------------
 # enabled: the outcome's shooter/target are what a `rate` Hz camera sees (Gaussian noise of std

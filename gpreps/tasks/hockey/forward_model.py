@@ -17,6 +17,7 @@ these (``task.forward_model``).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import torch
 
@@ -70,7 +71,12 @@ class HockeyForwardModel:
         contact_margin: float,
         contact_model: str = "collision",
         read_distance: float = 0.25,
+        strike_inputs: Callable[[torch.Tensor], torch.Tensor] | None = None,
     ) -> None:
+        #: the strike node's inputs from omegas ``(B..., 15) -> (B..., k)``; None: omega itself
+        #: (the paper's node); :meth:`HockeyTask.strike_features
+        #: <gpreps.tasks.hockey.HockeyTask.strike_features>` with ``strike_inputs: racket``
+        self.strike_inputs = strike_inputs
         if contact_model not in self.CONTACT_MODELS:
             raise ConfigError(
                 f"contact_model={contact_model!r} is unknown: use one of "
@@ -126,6 +132,11 @@ class HockeyForwardModel:
         """The contact frame ``(..., 2, 2)``: rows the normal ``n`` (target -> shooter) and the
         tangent (n rotated by +90 degrees)."""
         return torch.stack([n, torch.stack([-n[..., 1], n[..., 0]], -1)], -2)
+
+    def strike_x(self, omegas: torch.Tensor) -> torch.Tensor:
+        """The strike node's inputs of omegas ``(N, 15)``: ``strike_inputs(omegas)``, or the
+        omegas themselves."""
+        return omegas if self.strike_inputs is None else self.strike_inputs(omegas)
 
     def strike_states(self, outcome: Outcome) -> tuple[torch.Tensor, torch.Tensor]:
         """The strike node's answer for each recorded episode ``(N, 5)``: the shooter's first
@@ -221,7 +232,7 @@ class HockeyForwardModel:
     def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
         """Training data of node ``name`` from N recorded episodes (fields ``(N, ...)``):
 
-        - ``strike``: omega ``(15)`` -> the shooter's first recorded state at least
+        - ``strike``: omega ``(15)`` (or its ``strike_inputs``) -> the shooter's first recorded state at least
           ``strike_distance`` m from its start and that sample's time (x, y, vx, vy, t), from the
           episodes where it got that far (all episodes with their final state and ``t =
           duration`` if none did: the node predicts "no strike" by a speed below
@@ -243,9 +254,10 @@ class HockeyForwardModel:
         shooter, target = outcome["shooter"], outcome["target"]
         if name == "strike":
             Y, moved = self.strike_states(outcome)
+            X = self.strike_x(omegas).to(Y.dtype)
             if not bool(moved.any()):
-                return omegas.to(Y.dtype), Y
-            return omegas[moved].to(Y.dtype), Y[moved]
+                return X, Y
+            return X[moved], Y[moved]
         if name == "slide":
             m = self.model_stride
             T = shooter.shape[-2] - 1
@@ -324,7 +336,8 @@ class HockeyForwardModel:
         Ns = -(-self.steps // m)  # model steps: ceil(T / m) covers the episode after any strike
         noise = torch.randn(Ns + 2, 2, M, L, 5, generator=generator, dtype=torch.float64).to(**o)
         # the strike
-        y = graph["strike"].sample(omegas[:, None].expand(M, L, -1), noise[0, 0])
+        x = self.strike_x(omegas)
+        y = graph["strike"].sample(x[:, None].expand(M, L, -1), noise[0, 0])
         start = torch.tensor([*self.shooter_start, 0.0, 0.0], **o).expand(M, L, 4)
         struck = y[..., 2:4].norm(dim=-1) >= self.strike_min_speed
         s = torch.where(struck[..., None], y[..., :4], start)

@@ -78,7 +78,7 @@ from gpreps.tasks.hockey.demo import Demonstration
 from gpreps.tasks.hockey.forward_model import HockeyForwardModel, first_contact, state_after_travel
 from gpreps.tasks.hockey.legacy import nest_flat_scene, scene_from_flat
 
-__all__ = ["CONTEXT_SHAPES", "HockeyTask", "hermite_upsample"]
+__all__ = ["CONTEXT_SHAPES", "STRIKE_FEATURES", "STRIKE_INPUTS", "HockeyTask", "hermite_upsample"]
 
 #: the tracking option's defaults (off): conf/task/hockey.yaml
 _TRACKING = MappingProxyType(
@@ -103,6 +103,13 @@ def hermite_upsample(y: torch.Tensor, yd: torch.Tensor, dt: float, n: int) -> to
 
 CONTEXT_SHAPES = ("box", "disc")
 """The training context distributions of hockey (``context_shape``)."""
+
+STRIKE_INPUTS = ("omega", "racket")
+"""The strike node's inputs (``strike_inputs``): omega itself (the paper's node), or ``racket``:
+the desired blade's contact with the shooter puck (:meth:`HockeyTask.strike_features`)."""
+
+STRIKE_FEATURES = ("t_contact", "blade_z", "offset", "vx", "vy", "nx", "ny")
+"""The names of :meth:`HockeyTask.strike_features`' columns."""
 
 
 def tracking_options(tracking: Mapping | None) -> dict:
@@ -186,6 +193,7 @@ class HockeyTask(ModelBasedTask):
         contact_margin: float = 0.0,
         contact_model: str = "collision",
         read_distance: float = 0.25,
+        strike_inputs: str = "omega",
         # the tracked observation (the real-robot pipeline)
         tracking: Mapping = _TRACKING,
         **flat_scene,
@@ -287,6 +295,11 @@ class HockeyTask(ModelBasedTask):
             + [float(initial_tau_std) * self.demo["duration"]],
             dtype=torch.float64,
         )
+        if strike_inputs not in STRIKE_INPUTS:
+            raise ConfigError(
+                f"strike_inputs={strike_inputs!r} is unknown: use one of {list(STRIKE_INPUTS)}"
+            )
+        self.strike_inputs = strike_inputs
         self.distance_weight = float(distance_weight)
         self.travel_weight = float(travel_weight)
         self.hit_tolerance = float(hit_tolerance)
@@ -300,6 +313,7 @@ class HockeyTask(ModelBasedTask):
             contact_margin=contact_margin,
             contact_model=contact_model,
             read_distance=read_distance,
+            strike_inputs=self.strike_features if strike_inputs == "racket" else None,
         )
         self.model_nodes = self.forward_model.nodes  # strike, slide and the contact model's
         self.tracking = tracking_options(tracking)
@@ -446,6 +460,67 @@ class HockeyTask(ModelBasedTask):
         omega = torch.cat([omega[:-1], tau.clamp(lo, hi)[None]])
         y, yd, _ = self.params.rollout(omega[None], self.q_start[None])
         return y[0], yd[0], clipped
+
+    def strike_features(self, omegas: torch.Tensor, stride: int = 4) -> torch.Tensor:
+        """How the DMP's desired blade meets the shooter puck, from omega alone (the DMP and the
+        arm's forward kinematics, no simulation): ``(B..., 15) -> (B..., 7)``, columns
+        :data:`STRIKE_FEATURES`. ``t_contact`` (s) is when the blade's face, moving along its
+        horizontal normal, first reaches the resting puck (the blade centre ``puck_radius +
+        thickness / 2`` behind the puck's centre along the normal; linear between control
+        steps); at that moment ``blade_z`` is the blade centre's height (m), ``offset`` the
+        puck centre's offset across the face (along the blade's width, m), ``vx, vy`` the blade
+        centre's horizontal velocity (m/s) and ``nx, ny`` its unit horizontal face normal.
+        Where the face never gets there, these are taken where it comes closest. This is the
+        strike node's input with ``strike_inputs: racket``: the known kinematics reduce the
+        15-D omega to the few quantities a strike depends on. The desired path is searched
+        every ``stride`` control steps, then step by step in the bracket found."""
+        shape = omegas.shape[:-1]
+        w = omegas.detach().reshape(-1, self.omega_dim).to("cpu", torch.float64)
+        w = torch.cat([w[:, :-1], w[:, -1:].clamp(*self.tau_range)], -1)
+        N = w.shape[0]
+        y, _, _ = self.params.rollout(w, self.q_start.expand(N, 7))  # (N, Ta + 1, 7)
+        Ta = y.shape[1] - 1
+        c = torch.tensor(self.shooter_start, dtype=torch.float64)
+        R = self.puck_radius + self.scene.racket_size[0] / 2
+        rows = torch.arange(N)
+
+        def blade(steps: torch.Tensor):  # steps (N, K) -> centre (N, K, 3), normal (N, K, 2), gap
+            q = y[rows[:, None], steps]
+            P = self.forward_kinematics(q)
+            p, n = P[..., :3, 3], P[..., :2, 0]
+            n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+            return p, n, (n * (c - p[..., :2])).sum(-1) - R
+
+        coarse = torch.arange(0, Ta + 1, stride)
+        if int(coarse[-1]) != Ta:
+            coarse = torch.cat([coarse, torch.tensor([Ta])])
+        _, _, g = blade(coarse.expand(N, -1))
+        ahead = g > 0
+        # the first coarse step at or past the face's arrival, after a step short of it
+        arrive = ahead[:, :-1] & ~ahead[:, 1:]
+        crosses = arrive.any(-1)
+        j = torch.where(crosses, arrive.to(torch.uint8).argmax(-1) + 1, g.argmin(-1))
+        last = coarse[j]
+        f0 = torch.where(crosses, coarse[j - 1], (last - stride).clamp_min(0))
+        fine = (f0[:, None] + torch.arange(stride + 1)).clamp_max(Ta)
+        p, n, g = blade(fine)
+        here = g <= 0
+        here[:, 0] = False
+        k = torch.where(crosses & here.any(-1), here.to(torch.uint8).argmax(-1), (last - f0))
+        k = k.clamp_min(1)
+        g0, g1 = g[rows, k - 1], g[rows, k]
+        a = torch.where(crosses, (g0 / (g0 - g1).clamp_min(1e-12)).clamp(0, 1), torch.ones(N))
+        p0, p1, n0, n1 = p[rows, k - 1], p[rows, k], n[rows, k - 1], n[rows, k]
+        pc = p0 + a[:, None] * (p1 - p0)
+        nc = n0 + a[:, None] * (n1 - n0)
+        nc = nc / nc.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+        step = (fine[rows, k] - fine[rows, k - 1]).clamp_min(1).to(torch.float64)
+        v = (p1 - p0)[:, :2] / (step[:, None] * self.control_dt)
+        t = (fine[rows, k - 1].to(torch.float64) + a * step) * self.control_dt
+        across = torch.stack([-nc[:, 1], nc[:, 0]], -1)
+        offset = (across * (c - pc[:, :2])).sum(-1)
+        out = torch.stack([t, pc[:, 2], offset, v[:, 0], v[:, 1], nc[:, 0], nc[:, 1]], -1)
+        return out.reshape(*shape, len(STRIKE_FEATURES)).to(omegas)
 
     def _episode(self, context: torch.Tensor, omega: torch.Tensor) -> dict[str, torch.Tensor]:
         y, yd, tau_clipped = self.desired(omega)
