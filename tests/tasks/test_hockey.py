@@ -817,3 +817,102 @@ def test_displacement_rollout_moves_the_target_by_the_recorded_displacement(task
         HockeyForwardModel(*args, contact_model="bounce")
     with pytest.raises(ConfigError, match="read_distance=0.05 must be more than 2 puck_radius"):
         HockeyForwardModel(*args, read_distance=0.05)
+
+
+# -- the strike node's racket inputs (strike_inputs: racket) -----------------------------------
+def _first_arrival_by_search(task, omega, n: int = 40):
+    """strike_features' arrival by brute force: the desired path at every control step,
+    Hermite-upsampled ``n`` times (the scene's own interpolation), the blade's pose by forward
+    kinematics at every fine sample, the first sample whose face is at the puck."""
+    y, yd, _ = task.desired(omega)
+    fine = hermite_upsample(y, yd, task.control_dt, n)
+    P = task.forward_kinematics(fine)
+    p, nrm = P[:, :3, 3], P[:, :2, 0]
+    nrm = nrm / nrm.norm(dim=-1, keepdim=True)
+    c = torch.tensor(task.shooter_start, dtype=torch.float64)
+    R = task.puck_radius + task.scene.racket_size[0] / 2
+    gap = (nrm * (c - p[:, :2])).sum(-1) - R
+    i = int(((gap[:-1] > 0) & (gap[1:] <= 0)).nonzero()[0]) + 1
+    dt = task.control_dt / n
+    return {
+        "t": i * dt,
+        "z": float(p[i, 2]),
+        "offset": float(nrm[i, 0] * (c - p[i, :2])[1] - nrm[i, 1] * (c - p[i, :2])[0]),
+        "v": (p[i + 1, :2] - p[i - 1, :2]) / (2 * dt),
+        "n": nrm[i],
+    }
+
+
+def test_strike_features_of_the_demonstration_are_the_demonstrated_contact(task):
+    """The initial omega reproduces the demonstration, whose blade (the racket path, not the DMP
+    nor the forward kinematics) reaches the puck at its face's contact point at the height
+    demo_height, through the puck's centre, with the aim as its normal."""
+    from gpreps.tasks.hockey import STRIKE_FEATURES
+
+    f = dict(zip(STRIKE_FEATURES, task.strike_features(task.initial_omega()).tolist()))
+    pos, vel, rot = task.racket_path()
+    u = task.aim_direction()
+    c = torch.tensor(task.shooter_start, dtype=torch.float64)
+    R = task.puck_radius + task.scene.racket_size[0] / 2
+    gap = (u * (c - pos[:, :2])).sum(-1) - R
+    i = int(((gap[:-1] > 0) & (gap[1:] <= 0)).nonzero()[0]) + 1
+    a = float(gap[i - 1] / (gap[i - 1] - gap[i]))
+    t_demo = (i - 1 + a) * task.control_dt
+    assert f["t_contact"] == pytest.approx(t_demo, abs=0.01)  # s
+    assert f["blade_z"] == pytest.approx(task.demo["height"], abs=5e-3)
+    assert abs(f["offset"]) < 5e-3
+    v_demo = vel[i - 1, :2] + a * (vel[i, :2] - vel[i - 1, :2])
+    assert (torch.tensor([f["vx"], f["vy"]]) - v_demo.float()).norm() < 0.1  # m/s of ~1.3
+    assert (torch.tensor([f["nx"], f["ny"]], dtype=torch.float64) - u).norm() < 0.02
+
+
+def test_strike_features_match_a_brute_force_search_along_the_desired_path(task):
+    """Sampled omegas of the initial policy, batched over any leading shape: the coarse-then-fine
+    search with linear interpolation between control steps against every fine sample of the
+    path the scene tracks."""
+    g = torch.Generator().manual_seed(3)
+    ctx = task.sample_contexts(6, g)
+    omegas = task.initial_policy().sample(ctx, g)
+    f = task.strike_features(omegas.reshape(2, 3, -1))
+    assert f.shape == (2, 3, 7)
+    f = f.reshape(6, 7)
+    checked = 0
+    for k in range(6):
+        try:
+            ref = _first_arrival_by_search(task, omegas[k])
+        except IndexError:  # this omega's face never reaches the puck
+            continue
+        checked += 1
+        assert float(f[k, 0]) == pytest.approx(ref["t"], abs=task.control_dt / 20)
+        assert float(f[k, 1]) == pytest.approx(ref["z"], abs=5e-4)
+        assert float(f[k, 2]) == pytest.approx(ref["offset"], abs=5e-4)
+        assert (f[k, 3:5] - ref["v"]).norm() < 0.03 * ref["v"].norm()
+        assert (f[k, 5:7] - ref["n"]).norm() < 2e-3
+    assert checked >= 4
+
+
+def test_the_strike_node_learns_from_the_racket_features_with_strike_inputs_racket(episodes):
+    """node_data's strike inputs are strike_features of the omegas (its outputs as with omega);
+    the fitted graph predicts the initial mean shot at the grid centre as the omega node does
+    (the test above), within the same 0.1 m; unknown inputs are refused."""
+    ctx, omegas, out = episodes
+    t = HockeyTask(strike_inputs="racket")
+    try:
+        X, Y = t.node_data("strike", ctx, omegas, out)
+        moved = t.forward_model.strike_states(out)[1]
+        torch.testing.assert_close(X, t.strike_features(omegas[moved]))
+        torch.testing.assert_close(Y, t.forward_model.strike_states(out)[0][moved])
+        graph = gp_graph().fit(t.training_data(ctx, omegas, out))
+        graph.to(dtype=torch.float64)
+        for node in graph.nodes.values():
+            node.sample_scale = 0.0
+        c = C([2.0, 1.0, 0.5])
+        w = t.initial_policy().mean(c)
+        real = t.simulate(c, w)
+        pred = t.rollout(graph, c, w, 2, torch.Generator().manual_seed(0))
+        print(float(t.travel(pred)[0, 0]), float(t.travel(real)[0]))
+        assert float((t.travel(pred) - t.travel(real)).abs().max()) < 0.1
+    finally:
+        t.scene.close()
+    with pytest.raises(ConfigError, match="strike_inputs='joints'"):
+        HockeyTask(strike_inputs="joints")

@@ -17,6 +17,19 @@ YAML's ``scene:`` node and handed to the task. ``gpreps.tasks.hockey.HockeyTask`
 """
 
 from gpreps.tasks.hockey.demo import quintic_profile
-from gpreps.tasks.hockey.task import CONTEXT_SHAPES, HockeyTask, hermite_upsample
+from gpreps.tasks.hockey.task import (
+    CONTEXT_SHAPES,
+    STRIKE_FEATURES,
+    STRIKE_INPUTS,
+    HockeyTask,
+    hermite_upsample,
+)
 
-__all__ = ["CONTEXT_SHAPES", "HockeyTask", "hermite_upsample", "quintic_profile"]
+__all__ = [
+    "CONTEXT_SHAPES",
+    "STRIKE_FEATURES",
+    "STRIKE_INPUTS",
+    "HockeyTask",
+    "hermite_upsample",
+    "quintic_profile",
+]

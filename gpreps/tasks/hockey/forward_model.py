@@ -232,10 +232,10 @@ class HockeyForwardModel:
     def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
         """Training data of node ``name`` from N recorded episodes (fields ``(N, ...)``):
 
-        - ``strike``: omega ``(15)`` (or its ``strike_inputs``) -> the shooter's first recorded state at least
-          ``strike_distance`` m from its start and that sample's time (x, y, vx, vy, t), from the
-          episodes where it got that far (all episodes with their final state and ``t =
-          duration`` if none did: the node predicts "no strike" by a speed below
+        - ``strike``: omega ``(15)`` (or its ``strike_inputs``) -> the shooter's first recorded
+          state at least ``strike_distance`` m from its start and that sample's time (x, y, vx,
+          vy, t), from the episodes where it got that far (all episodes with their final state
+          and ``t = duration`` if none did: the node predicts "no strike" by a speed below
           ``strike_min_speed``);
         - ``slide``: a puck's free motion ``b_k -> b_{k+model_stride}`` (x, y, vx, vy), pairs of
           both pucks: the shooter's from its strike state on, the target's from the first
