@@ -324,13 +324,15 @@ class HockeyTask(ModelBasedTask):
     def upgrade_saved_config(cls, task_config: dict) -> dict:
         """A saved config from before the ``scene:`` node with its scene nested as today's
         (:func:`~gpreps.tasks.hockey.legacy.nest_flat_scene`), and one from before
-        ``contact_model`` with the collision node it ran with (``read_distance`` unused by it):
-        such a run resumes with today's ``conf/task/hockey.yaml`` where the constants are the
-        same."""
+        ``contact_model`` with the collision node it ran with (``read_distance`` unused by it),
+        and one from before ``strike_inputs`` with the strike node on omega it ran with: such a
+        run resumes with today's ``conf/task/hockey.yaml`` where the constants are the same."""
         upgraded = nest_flat_scene(task_config)
         if "contact_model" not in upgraded:
             read = inspect.signature(cls.__init__).parameters["read_distance"].default
             upgraded = {**upgraded, "contact_model": "collision", "read_distance": read}
+        if "strike_inputs" not in upgraded:
+            upgraded = {**upgraded, "strike_inputs": "omega"}
         return upgraded
 
     # -- sizes -------------------------------------------------------------------------
