@@ -823,7 +823,9 @@ def test_displacement_rollout_moves_the_target_by_the_recorded_displacement(task
 def _first_arrival_by_search(task, omega, n: int = 40):
     """strike_features' arrival by brute force: the desired path at every control step,
     Hermite-upsampled ``n`` times (the scene's own interpolation), the blade's pose by forward
-    kinematics at every fine sample, the first sample whose face is at the puck."""
+    kinematics at every fine sample, the first sample whose face is at the puck. ``a_max``: the
+    largest horizontal acceleration of the blade centre (second differences of the fine samples)
+    within the control step of the arrival."""
     y, yd, _ = task.desired(omega)
     fine = hermite_upsample(y, yd, task.control_dt, n)
     P = task.forward_kinematics(fine)
@@ -834,7 +836,10 @@ def _first_arrival_by_search(task, omega, n: int = 40):
     gap = (nrm * (c - p[:, :2])).sum(-1) - R
     i = int(((gap[:-1] > 0) & (gap[1:] <= 0)).nonzero()[0]) + 1
     dt = task.control_dt / n
+    acc = (p[2:, :2] - 2 * p[1:-1, :2] + p[:-2, :2]).norm(dim=-1) / dt**2  # at fine j + 1
+    step = (i - 1) // n  # the control step [step, step + 1] holds the arrival
     return {
+        "a_max": float(acc[step * n : (step + 1) * n].max()),
         "t": i * dt,
         "z": float(p[i, 2]),
         "offset": float(nrm[i, 0] * (c - p[i, :2])[1] - nrm[i, 1] * (c - p[i, :2])[0]),
@@ -877,16 +882,22 @@ def test_strike_features_match_a_brute_force_search_along_the_desired_path(task)
     assert f.shape == (2, 3, 7)
     f = f.reshape(6, 7)
     checked = 0
+    # the budgets: the search finds the first fine sample past the arrival (dt / 40 late at most,
+    # a few tenths of a mm of travel), strike_features interpolates linearly between control
+    # steps; its velocity is the chord of the arrival's control step, which differs from the
+    # instantaneous velocity by at most the largest acceleration in that step times the step
+    # (the mean value theorem), plus the search's central difference, dt / 40 of the same
+    dt = task.control_dt
     for k in range(6):
         try:
             ref = _first_arrival_by_search(task, omegas[k])
         except IndexError:  # this omega's face never reaches the puck
             continue
         checked += 1
-        assert float(f[k, 0]) == pytest.approx(ref["t"], abs=task.control_dt / 20)
+        assert float(f[k, 0]) == pytest.approx(ref["t"], abs=dt / 20)
         assert float(f[k, 1]) == pytest.approx(ref["z"], abs=5e-4)
         assert float(f[k, 2]) == pytest.approx(ref["offset"], abs=5e-4)
-        assert (f[k, 3:5] - ref["v"]).norm() < 0.03 * ref["v"].norm()
+        assert (f[k, 3:5] - ref["v"]).norm() <= ref["a_max"] * dt * (1 + 1 / 40)
         assert (f[k, 5:7] - ref["n"]).norm() < 2e-3
     assert checked >= 4
 

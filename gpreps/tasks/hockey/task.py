@@ -204,6 +204,10 @@ class HockeyTask(ModelBasedTask):
         self._set_context_distribution(
             context_shape, disc_centre, disc_radius, journal_box, eval_set_size
         )
+        if strike_inputs not in STRIKE_INPUTS:
+            raise ConfigError(
+                f"strike_inputs={strike_inputs!r} is unknown: use one of {list(STRIKE_INPUTS)}"
+            )
         if flat_scene:  # the config of a run from before the scene: node
             scene = scene_from_flat(flat_scene, scene)
         elif scene is None:
@@ -295,11 +299,6 @@ class HockeyTask(ModelBasedTask):
             + [float(initial_tau_std) * self.demo["duration"]],
             dtype=torch.float64,
         )
-        if strike_inputs not in STRIKE_INPUTS:
-            raise ConfigError(
-                f"strike_inputs={strike_inputs!r} is unknown: use one of {list(STRIKE_INPUTS)}"
-            )
-        self.strike_inputs = strike_inputs
         self.distance_weight = float(distance_weight)
         self.travel_weight = float(travel_weight)
         self.hit_tolerance = float(hit_tolerance)
