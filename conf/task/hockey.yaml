@@ -75,6 +75,8 @@ initial_tau_std: 0.05             # a fraction of demo_duration
 distance_weight: 1.0              # on min_t ||p_shooter - p_target||^2
 travel_weight: 1.0                # on (d* - d)^2
 hit_tolerance: 0.001              # m beyond 2 puck_radius that still counts as a hit
+floor_weight: 0.0                 # beyond the paper: minus this times the blade's depth below the floor (m);
+                                  # the robot does not collide with the floor, so 0 lets it pass through
 
 # -- the context distribution and the paper's evaluation sets (beside the grid) ---------------
 context_shape: box                # training contexts mu(s): box (uniform) | disc (the AAAI text's)

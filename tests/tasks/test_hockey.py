@@ -927,3 +927,55 @@ def test_the_strike_node_learns_from_the_racket_features_with_strike_inputs_rack
         t.scene.close()
     with pytest.raises(ConfigError, match="strike_inputs='joints'"):
         HockeyTask(strike_inputs="joints")
+
+
+# -- the floor term (floor_weight, beyond the paper) -----------------------------------------
+def test_desired_blade_low_is_the_simulators_blade_low(task):
+    """The desired path's lowest blade corner (pytorch-kinematics on the DMP's path) against the
+    simulator's blade_low (PyBullet's link state on the path the arm tracked), for sampled shots
+    and shots with the blade lowered through the floor and raised (joint 2): within 1 mm,
+    through the floor exactly where the simulator went through it."""
+    g = torch.Generator().manual_seed(3)
+    c = task.eval_contexts()[:6]
+    om = task.initial_policy().sample(c, g).double()
+    om[:3, 1] += torch.tensor([0.03, 0.09, -0.03], dtype=torch.float64)
+    low = task.desired_blade_low(om)
+    real = task.simulate(c, om)["blade_low"]
+    assert low.shape == (6,)
+    torch.testing.assert_close(low, real, atol=1e-3, rtol=0)
+    assert bool(((low < 0) == (real < 0)).all()) and bool((real[:2] < -0.01).all())
+    assert task.desired_blade_low(om.reshape(2, 3, -1)).shape == (2, 3)
+
+
+def test_floor_weight_charges_the_blades_depth_below_the_floor(task, episodes):
+    """reward = the paper's - floor_weight * max(-blade_low, 0), by hand; 0 (the default)
+    leaves the paper's; the rollout carries the known desired blade_low so that predictions
+    pay it too; a negative weight or an outcome without blade_low is refused."""
+    t = HockeyTask(floor_weight=10.0)
+    try:
+        out = passing_shot(t, offset=0.2)
+        ctx = C([2.0, 1.0, 0.8])[0]
+        paper = -(0.2**2) - 0.3**2
+        with pytest.raises(ConfigError, match="blade_low"):
+            t.reward(out, ctx)
+        for low, cost in ((0.004, 0.0), (-0.002, 0.02)):
+            out["blade_low"] = torch.tensor(low, dtype=torch.float64)
+            assert float(t.reward(out, ctx)) == pytest.approx(paper - cost, abs=1e-12)
+            assert float(task.reward(out, ctx)) == pytest.approx(paper, abs=1e-12)
+        ctx_e, omegas, rec = episodes
+        graph = gp_graph().fit(t.training_data(ctx_e, omegas, rec))
+        c = C([2.0, 1.0, 0.5], [2.2, 0.8, 0.3])
+        w = t.initial_policy().mean(c)
+        w[1, 1] += 0.09  # joint 2: the blade through the floor
+        pred = t.rollout(graph, c, w, 3, torch.Generator().manual_seed(0))
+        assert pred["blade_low"].shape == (2, 3)
+        torch.testing.assert_close(pred["blade_low"][:, 0], t.desired_blade_low(w))
+        assert float(pred["blade_low"][1, 0]) < -0.01
+        assert "blade_low" not in task.rollout(graph, c, w, 3, torch.Generator().manual_seed(0))
+        cl = c[:, None].expand(2, 3, 3)
+        gap = task.reward(pred, cl) - t.reward(pred, cl)
+        torch.testing.assert_close(gap, 10.0 * (-pred["blade_low"]).clamp_min(0))
+    finally:
+        t.scene.close()
+    with pytest.raises(ConfigError, match="floor_weight=-1"):
+        HockeyTask(floor_weight=-1.0)

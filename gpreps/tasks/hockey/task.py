@@ -180,6 +180,7 @@ class HockeyTask(ModelBasedTask):
         distance_weight: float = 1.0,
         travel_weight: float = 1.0,
         hit_tolerance: float = 0.001,
+        floor_weight: float = 0.0,
         # the context distribution and the paper's evaluation sets
         context_shape: str = "box",
         disc_centre: Sequence[float] = (2.0, 1.0),
@@ -302,6 +303,9 @@ class HockeyTask(ModelBasedTask):
         self.distance_weight = float(distance_weight)
         self.travel_weight = float(travel_weight)
         self.hit_tolerance = float(hit_tolerance)
+        if not (math.isfinite(float(floor_weight)) and float(floor_weight) >= 0):
+            raise ConfigError(f"floor_weight={floor_weight!r} must be a finite number >= 0 (per m)")
+        self.floor_weight = float(floor_weight)
         self.forward_model = HockeyForwardModel(
             scene,
             self.control_dt,
@@ -523,6 +527,21 @@ class HockeyTask(ModelBasedTask):
         out = torch.stack([t, pc[:, 2], offset, v[:, 0], v[:, 1], nc[:, 0], nc[:, 1]], -1)
         return out.reshape(*shape, len(STRIKE_FEATURES)).to(omegas)
 
+    def desired_blade_low(self, omegas: torch.Tensor) -> torch.Tensor:
+        """The lowest height (m) of the blade's lowest corner along the DMP's desired path, from
+        omega alone (the DMP and the arm's forward kinematics, every control step, tau clipped
+        to ``tau_range``): ``(B..., 15) -> (B...,)``. The simulator's ``blade_low`` is the same
+        measure on the path the arm tracked. Negative: the desired blade goes through the
+        floor."""
+        shape = omegas.shape[:-1]
+        w = omegas.detach().reshape(-1, self.omega_dim).to("cpu", torch.float64)
+        w = torch.cat([w[:, :-1], w[:, -1:].clamp(*self.tau_range)], -1)
+        y, _, _ = self.params.rollout(w, self.q_start.expand(w.shape[0], 7))  # (N, Ta + 1, 7)
+        P = self.forward_kinematics(y)
+        half = 0.5 * torch.tensor(self.scene.racket_size, dtype=torch.float64)
+        low = P[..., 2, 3] - (P[..., 2, :3].abs() * half).sum(-1)  # centre z - reach below it
+        return low.amin(-1).reshape(shape).to(omegas)
+
     def _episode(self, context: torch.Tensor, omega: torch.Tensor) -> dict[str, torch.Tensor]:
         y, yd, tau_clipped = self.desired(omega)
         fine = hermite_upsample(y, yd, self.control_dt, self.substeps)
@@ -615,7 +634,15 @@ class HockeyTask(ModelBasedTask):
         where tracking is on, as the real robot's learner sees them)."""
         d_min = self.min_distance(outcome)
         err = (contexts[..., 2].to(outcome["target"]) - self.travel(outcome)).abs()
-        return -self.distance_weight * d_min**2 - self.travel_weight * err**2
+        r = -self.distance_weight * d_min**2 - self.travel_weight * err**2
+        if self.floor_weight > 0:  # beyond the paper: the blade's depth below the floor
+            if "blade_low" not in outcome:
+                raise ConfigError(
+                    f"floor_weight={self.floor_weight} needs the outcome's blade_low (the "
+                    "simulator's, or HockeyTask.desired_blade_low(omegas) for a prediction)"
+                )
+            r = r - self.floor_weight * (-outcome["blade_low"].to(r)).clamp_min(0)
+        return r
 
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """``hit``: the pucks came within ``2 puck_radius + hit_tolerance``; ``clipped``: the
@@ -764,5 +791,11 @@ class HockeyTask(ModelBasedTask):
 
     def rollout(self, graph, contexts, omegas, L: int, generator) -> Outcome:
         """Predicted plays: :meth:`HockeyForwardModel.rollout
-        <gpreps.tasks.hockey.forward_model.HockeyForwardModel.rollout>`."""
-        return self.forward_model.rollout(graph, contexts, omegas, L, generator)
+        <gpreps.tasks.hockey.forward_model.HockeyForwardModel.rollout>`; with ``floor_weight >
+        0`` also ``blade_low (M, L)``, the desired path's (:meth:`desired_blade_low`: known,
+        not learned), so that the predicted reward has the floor term."""
+        out = self.forward_model.rollout(graph, contexts, omegas, L, generator)
+        if self.floor_weight > 0:
+            low = self.desired_blade_low(omegas)
+            out["blade_low"] = low[:, None].expand(-1, out["target"].shape[1])
+        return out
