@@ -617,6 +617,26 @@ def test_hockey_experiments_compose(experiment, task_name, algorithms, max_episo
         assert run.task.tracking.enabled and run.algorithm.source.graph == run.model
 
 
+@pytest.mark.parametrize(
+    "experiment, task_options",
+    [
+        (
+            "hockey_racket",
+            {"strike_inputs": "racket", "floor_weight": 10.0, "context_shape": "box"},
+        ),
+        ("hockey_disc_quadratic", {"strike_inputs": "omega", "context_shape": "disc"}),
+    ],
+)
+def test_the_beyond_the_paper_hockey_experiments_compose(experiment, task_options):
+    """The single-run experiments (conf/experiment/hockey_*): GPREPS, 100 episodes, the options
+    they name on today's task YAML."""
+    run = compose_config([f"experiment={experiment}"])
+    assert run.algorithm.episodes_per_update == 1 and run.trainer.max_episodes == 100
+    assert run.task._target_.endswith("HockeyTask")
+    for key, value in task_options.items():
+        assert run.task[key] == value, key
+
+
 def test_the_disc_context_distribution_and_the_papers_evaluation_sets(task):
     """context_shape: disc draws the target uniformly within 0.5 m of [2, 1] m (a quarter of
     the draws within half the radius) and d* uniformly over [0, 1]; eval_sets holds the AAAI
