@@ -144,6 +144,9 @@ def test_an_old_run_resumes_with_todays_config_and_other_settings_are_still_refu
     finer = compose_config([*overrides, "task.scene.record_every=4"])
     with pytest.raises(ConfigError, match=r"task\.scene\.record_every \(2 -> 4\)"):
         guard_resume(finer, tmp_path)
+    floor = compose_config([*overrides, "task.floor_weight=10.0"])  # it ran without the term
+    with pytest.raises(ConfigError, match=r"task\.floor_weight \(0\.0 -> 10\.0\)"):
+        guard_resume(floor, tmp_path)
 
 
 def test_the_scene_node_and_flat_scene_constants_are_refused_together_or_unknown():

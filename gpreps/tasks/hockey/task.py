@@ -328,7 +328,8 @@ class HockeyTask(ModelBasedTask):
         """A saved config from before the ``scene:`` node with its scene nested as today's
         (:func:`~gpreps.tasks.hockey.legacy.nest_flat_scene`), and one from before
         ``contact_model`` with the collision node it ran with (``read_distance`` unused by it),
-        and one from before ``strike_inputs`` with the strike node on omega it ran with: such a
+        and one from before ``strike_inputs`` with the strike node on omega it ran with, and one
+        from before ``floor_weight`` with the paper's reward it ran with (no floor term): such a
         run resumes with today's ``conf/task/hockey.yaml`` where the constants are the same."""
         upgraded = nest_flat_scene(task_config)
         if "contact_model" not in upgraded:
@@ -336,6 +337,8 @@ class HockeyTask(ModelBasedTask):
             upgraded = {**upgraded, "contact_model": "collision", "read_distance": read}
         if "strike_inputs" not in upgraded:
             upgraded = {**upgraded, "strike_inputs": "omega"}
+        if "floor_weight" not in upgraded:
+            upgraded = {**upgraded, "floor_weight": 0.0}
         return upgraded
 
     # -- sizes -------------------------------------------------------------------------
