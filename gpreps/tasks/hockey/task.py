@@ -469,6 +469,13 @@ class HockeyTask(ModelBasedTask):
         y, yd, _ = self.params.rollout(omega[None], self.q_start[None])
         return y[0], yd[0], clipped
 
+    def _desired_paths(self, omegas: torch.Tensor) -> torch.Tensor:
+        """The DMP's desired joint paths ``(N, Ta + 1, 7)`` of omegas ``(B..., 15)`` flattened
+        to N rows (float64, tau clipped to ``tau_range``, as :meth:`desired` does for one)."""
+        w = omegas.detach().reshape(-1, self.omega_dim).to("cpu", torch.float64)
+        w = torch.cat([w[:, :-1], w[:, -1:].clamp(*self.tau_range)], -1)
+        return self.params.rollout(w, self.q_start.expand(w.shape[0], 7))[0]
+
     def strike_features(self, omegas: torch.Tensor, stride: int = 4) -> torch.Tensor:
         """How the DMP's desired blade meets the shooter puck, from omega alone (the DMP and the
         arm's forward kinematics, no simulation): ``(B..., 15) -> (B..., 7)``, columns
@@ -483,11 +490,8 @@ class HockeyTask(ModelBasedTask):
         15-D omega to the few quantities a strike depends on. The desired path is searched
         every ``stride`` control steps, then step by step in the bracket found."""
         shape = omegas.shape[:-1]
-        w = omegas.detach().reshape(-1, self.omega_dim).to("cpu", torch.float64)
-        w = torch.cat([w[:, :-1], w[:, -1:].clamp(*self.tau_range)], -1)
-        N = w.shape[0]
-        y, _, _ = self.params.rollout(w, self.q_start.expand(N, 7))  # (N, Ta + 1, 7)
-        Ta = y.shape[1] - 1
+        y = self._desired_paths(omegas)  # (N, Ta + 1, 7)
+        N, Ta = y.shape[0], y.shape[1] - 1
         c = torch.tensor(self.shooter_start, dtype=torch.float64)
         R = self.puck_radius + self.scene.racket_size[0] / 2
         rows = torch.arange(N)
@@ -536,14 +540,10 @@ class HockeyTask(ModelBasedTask):
         to ``tau_range``): ``(B..., 15) -> (B...,)``. The simulator's ``blade_low`` is the same
         measure on the path the arm tracked. Negative: the desired blade goes through the
         floor."""
-        shape = omegas.shape[:-1]
-        w = omegas.detach().reshape(-1, self.omega_dim).to("cpu", torch.float64)
-        w = torch.cat([w[:, :-1], w[:, -1:].clamp(*self.tau_range)], -1)
-        y, _, _ = self.params.rollout(w, self.q_start.expand(w.shape[0], 7))  # (N, Ta + 1, 7)
-        P = self.forward_kinematics(y)
+        P = self.forward_kinematics(self._desired_paths(omegas))  # (N, Ta + 1, 4, 4)
         half = 0.5 * torch.tensor(self.scene.racket_size, dtype=torch.float64)
         low = P[..., 2, 3] - (P[..., 2, :3].abs() * half).sum(-1)  # centre z - reach below it
-        return low.amin(-1).reshape(shape).to(omegas)
+        return low.amin(-1).reshape(omegas.shape[:-1]).to(omegas)
 
     def _episode(self, context: torch.Tensor, omega: torch.Tensor) -> dict[str, torch.Tensor]:
         y, yd, tau_clipped = self.desired(omega)
