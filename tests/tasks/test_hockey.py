@@ -628,6 +628,7 @@ def test_hockey_experiments_compose(experiment, task_name, algorithms, max_episo
             {"strike_inputs": "racket", "floor_weight": 10.0, "context_shape": "box"},
         ),
         ("hockey_disc_quadratic", {"strike_inputs": "omega", "context_shape": "disc"}),
+        ("hockey_box_quadratic", {"strike_inputs": "omega", "context_shape": "box"}),
     ],
 )
 def test_the_beyond_the_paper_hockey_experiments_compose(experiment, task_options):
@@ -638,6 +639,9 @@ def test_the_beyond_the_paper_hockey_experiments_compose(experiment, task_option
     assert run.task._target_.endswith("HockeyTask")
     for key, value in task_options.items():
         assert run.task[key] == value, key
+    if experiment.endswith("_quadratic"):
+        assert run.algorithm.learner.policy_features == "quadratic"
+        assert (run.algorithm.source.num_samples, run.algorithm.source.num_trajectories) == (2000, 5)
 
 
 def test_the_disc_context_distribution_and_the_papers_evaluation_sets(task):
