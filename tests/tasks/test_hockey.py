@@ -641,7 +641,8 @@ def test_the_beyond_the_paper_hockey_experiments_compose(experiment, task_option
         assert run.task[key] == value, key
     if experiment.endswith("_quadratic"):
         assert run.algorithm.learner.policy_features == "quadratic"
-        assert (run.algorithm.source.num_samples, run.algorithm.source.num_trajectories) == (2000, 5)
+        source = run.algorithm.source
+        assert (source.num_samples, source.num_trajectories) == (2000, 5)
 
 
 def test_the_disc_context_distribution_and_the_papers_evaluation_sets(task):
