@@ -1007,3 +1007,58 @@ def test_floor_weight_charges_the_blades_depth_below_the_floor(task, episodes):
         t.scene.close()
     with pytest.raises(ConfigError, match="floor_weight=-1"):
         HockeyTask(floor_weight=-1.0)
+
+
+# -- experiments/hockey_grid_cells.py ---------------------------------------------------------
+def test_grid_cells_play_the_grid_as_gpreps_eval_and_pool_the_cells(tmp_path, capsys):
+    """experiments/hockey_grid_cells.py plays the final policy on the 27 grid contexts exactly as
+    ``gpreps-eval --set grid`` does (same errors), pools them into the 9 (target_y, d*) cells
+    whose shares sum to one, predicts the same plays through the refitted models, and writes
+    nothing into the run directory."""
+    from omegaconf import OmegaConf
+
+    from gpreps.cli import evaluate_run
+    from gpreps.config import build_trainer
+    from tests.experiments import experiment
+    from tests.helpers import compose_config
+
+    small_gp = "{num_inducing: 6, approximation: fitc, iterations: 5}"
+    cfg = compose_config(
+        [
+            "task=hockey",
+            "algorithm=gpreps",
+            "logger=none",
+            "trainer.progress=false",
+            "trainer.max_episodes=4",
+            "trainer.eval_every=100",
+            "algorithm.initial_episodes=3",
+            "algorithm.source.num_samples=8",
+            "algorithm.source.num_trajectories=2",
+            *(f"model.nodes.{n}.gp={small_gp}" for n in ("strike", "slide", "collision")),
+        ]
+    )
+    run = tmp_path / "run"
+    trainer = build_trainer(cfg, run)
+    try:
+        trainer.run()
+    finally:
+        trainer.task.scene.close()
+    (run / ".hydra").mkdir()
+    OmegaConf.save(cfg, run / ".hydra" / "config.yaml")
+    before = sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*"))
+    task = HockeyTask()
+    try:
+        contexts = task.eval_contexts().to(torch.float64)
+        reference = evaluate_run(run, contexts, 0, task=task)  # gpreps-eval --set grid
+    finally:
+        task.scene.close()
+    cells = experiment("hockey_grid_cells").main([str(run), "--trajectories", "2"])
+    assert len(cells) == 9 and sum(c["share"] for c in cells.values()) == pytest.approx(1.0)
+    for (y, d), c in cells.items():
+        mine = [r for r, s in zip(reference, contexts.tolist()) if (s[1], s[2]) == (y, d)]
+        assert len(mine) == 3
+        assert c["real_error"] == pytest.approx(sum(r["error"] for r in mine) / 3)
+        assert c["real_miss"] == pytest.approx(sum(r["hit"] == 0 for r in mine) / 3)
+        assert c["pred_error"] >= 0 and 0 <= c["pred_miss"] <= 1
+    assert "| target_y (m) | d* (m) |" in capsys.readouterr().out
+    assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
