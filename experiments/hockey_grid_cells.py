@@ -1,16 +1,18 @@
 """Where a hockey policy's grid error is, and whether its own models see it coming.
 
-    python experiments/hockey_grid_cells.py RUN_DIR [RUN_DIR ...] [--trajectories 20] [--seed 0]
+    python experiments/hockey_grid_cells.py RUN_DIR [RUN_DIR ...] [--trajectories 20] [--seed 0] \
+        [--set KEY=VALUE ...]
 
 For each run: plays the final policy's mean on the task's 3 x 3 x 3 evaluation grid in the
 simulator (as ``gpreps-eval RUN --set grid`` does), refits the run's forward-model graph on all
 its stored episodes (as the next update would, from scratch) and predicts the same plays L times
 each through it. Prints one row per (target_y, d*) cell, pooled over the runs and the grid's
 three target_x: the real mean error |d* - d| and miss rate, the cell's share of the whole grid
-error, and the models' predicted error and miss rate for the same omegas. A cell where the real
-and the predicted error agree is one the models know the policy fails at (what limits it there
-is the update, not model bias); one where the prediction is far lower is model bias. Nothing in
-RUN_DIR is written.
+error, and the models' predicted error and miss rate for the same omegas. ``--set`` changes
+each run's config before the refit (e.g. ``model.nodes.collision.sample_scale=0``: that node's
+mean in place of its draws). A cell where the real and the predicted error agree is one the
+models know the policy fails at (what limits it there is the update, not model bias); one where
+the prediction is far lower is model bias. Nothing in RUN_DIR is written.
 """
 
 from __future__ import annotations
@@ -23,13 +25,13 @@ import torch
 from gpreps.data import stack_outcomes
 
 
-def run_cells(run_dir: str, L: int, seed: int) -> list[dict]:
+def run_cells(run_dir: str, L: int, seed: int, overrides=()) -> list[dict]:
     """One dict per grid context of ``run_dir``'s final policy: context, real error and hit,
     the models' predicted error and hit rate (mean over L predictions)."""
     from gpreps.cli import evaluate_run
     from gpreps.config import open_run
 
-    tr = open_run(run_dir, [])
+    tr = open_run(run_dir, list(overrides))
     task, graph = tr.task, tr.source.graph
     if "strike" not in getattr(task, "model_nodes", ()):
         raise SystemExit(f"hockey_grid_cells: {run_dir} is not a hockey run")
@@ -71,12 +73,13 @@ def main(argv=None) -> dict:
     ap.add_argument("run_dirs", nargs="+")
     ap.add_argument("--trajectories", type=int, default=20, help="predictions per play")
     ap.add_argument("--seed", type=int, default=0, help="of the simulator and the predictions")
+    ap.add_argument("--set", action="append", default=[], help="KEY=VALUE config override")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
     cells: dict[tuple, list[dict]] = defaultdict(list)
     total = []
     for run in a.run_dirs:
-        rows = run_cells(run, a.trajectories, a.seed)
+        rows = run_cells(run, a.trajectories, a.seed, a.set)
         err = sum(r["real_error"] for r in rows) / len(rows)
         pred = sum(r["pred_error"] for r in rows) / len(rows)
         print(f"{run}: grid error {err:.3f} m real, {pred:.3f} m predicted by its models")

@@ -476,3 +476,25 @@ def test_true_nodes_reproduce_the_simulator_through_the_rollout(task, initial_th
         torch.testing.assert_close(pred[k][:, 1], out[k], rtol=1e-9, atol=1e-9)
     with pytest.raises(NotImplementedError, match="robot_model"):
         ThrowingTask(robot_model="tracking").true_node("dynamics")
+
+
+@pytest.mark.parametrize(
+    "experiment, policy_features, samples",
+    [
+        ("throwing_model_updates", "linear", (500, 20)),
+        ("throwing_model_updates_quadratic", "quadratic", (2000, 5)),
+    ],
+)
+def test_the_model_update_experiments_compose(experiment, policy_features, samples):
+    """conf/experiment/throwing_model_updates*: GPREPS on throwing, three model updates per real
+    throw at a third of a nat of entropy each, 40 throws; the quadratic one adds its mean and
+    its 2000 x 5 samples."""
+    from tests.helpers import compose_config
+
+    run = compose_config([f"experiment={experiment}"])
+    assert run.task._target_.endswith("ThrowingTask")
+    algo = run.algorithm
+    assert algo.model_updates == 3 and algo.learner.max_entropy_loss == pytest.approx(0.333)
+    assert algo.episodes_per_update == 1 and run.trainer.max_episodes == 40
+    assert algo.learner.policy_features == policy_features
+    assert (algo.source.num_samples, algo.source.num_trajectories) == samples
