@@ -28,8 +28,7 @@ from gpreps.data import stack_outcomes
 def run_cells(run_dir: str, L: int, seed: int, overrides=()) -> list[dict]:
     """One dict per grid context of ``run_dir``'s final policy: context, real error and hit,
     the models' predicted error and hit rate (mean over L predictions)."""
-    from gpreps.cli import evaluate_run
-    from gpreps.config import open_run
+    from gpreps.config import evaluate_run, open_run
 
     tr = open_run(run_dir, list(overrides))
     task, graph = tr.task, tr.source.graph

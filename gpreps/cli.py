@@ -26,6 +26,7 @@ from gpreps.config import (
     CONF_DIR,
     build_trainer,
     check_run_dir,
+    evaluate_run,
     guard_resume,
     in_multirun,
     load_run_task,
@@ -34,7 +35,6 @@ from gpreps.config import (
 from gpreps.data import atomic_write
 from gpreps.errors import ConfigError, GPREPSError, ShapeError
 from gpreps.loggers import flatten_config
-from gpreps.trainer import derive_generator, load_policy
 
 
 def run_hparams(cfg: DictConfig) -> dict:
@@ -257,33 +257,6 @@ def check_eval_contexts(task, contexts: torch.Tensor, allow_extrapolation: bool)
     if not allow_extrapolation:
         raise ConfigError(f"{text}; pass --allow-extrapolation to evaluate them anyway")
     print(f"gpreps-eval: warning: {text}: the policy extrapolates", file=sys.stderr)
-
-
-def evaluate_run(
-    run_dir: str | Path, contexts: torch.Tensor, seed: int = 0, task=None
-) -> list[dict]:
-    """Run the saved policy mean of ``run_dir`` on ``contexts (E, C)``; one dict per context
-    (``task``: the run's task if already built, see :func:`gpreps.config.load_run_task`)."""
-    run_dir = Path(run_dir)
-    if task is None:
-        task = load_run_task(run_dir)
-    task.check_contexts(contexts)
-    policy = load_policy(run_dir / "policy.pt")
-    with torch.no_grad():
-        omegas = policy.mean(contexts).to(torch.float64)
-    outcome = task.simulate(contexts, omegas, derive_generator(seed, "gpreps-eval"))
-    reward = task.reward(outcome, contexts)
-    error = task.error(outcome, contexts)
-    flags = {**task.flags(outcome, contexts), **task.metrics(outcome, contexts)}
-    rows = []
-    for i in range(contexts.shape[0]):
-        row = {n: float(contexts[i, j]) for j, n in enumerate(task.context_names)}
-        row["reward"] = float(reward[i])
-        row["error"] = float(error[i])
-        row.update({k: float(v[i]) for k, v in flags.items()})
-        row.update({f"omega_{j}": float(omegas[i, j]) for j in range(omegas.shape[1])})
-        rows.append(row)
-    return rows
 
 
 def evaluate(argv: list[str] | None = None) -> None:

@@ -38,7 +38,7 @@ from omegaconf import DictConfig, OmegaConf
 from gpreps.data import atomic_write
 from gpreps.errors import ConfigError, GPREPSError, check_positive
 from gpreps.loggers import flatten
-from gpreps.trainer import Trainer, check_trainer_arguments
+from gpreps.trainer import Trainer, check_trainer_arguments, derive_generator, load_policy
 
 
 def _find_conf_dir() -> str:
@@ -472,3 +472,30 @@ def load_run_task(run_dir: str | Path):
     user's own module needs that module importable, as when training: PYTHONPATH)."""
     cfg = OmegaConf.load(run_config_path(run_dir))
     return build_component(cfg.task, "task")
+
+
+def evaluate_run(
+    run_dir: str | Path, contexts: torch.Tensor, seed: int = 0, task=None
+) -> list[dict]:
+    """Run the saved policy mean of ``run_dir`` on ``contexts (E, C)``; one dict per context
+    (``task``: the run's task if already built, see :func:`gpreps.config.load_run_task`)."""
+    run_dir = Path(run_dir)
+    if task is None:
+        task = load_run_task(run_dir)
+    task.check_contexts(contexts)
+    policy = load_policy(run_dir / "policy.pt")
+    with torch.no_grad():
+        omegas = policy.mean(contexts).to(torch.float64)
+    outcome = task.simulate(contexts, omegas, derive_generator(seed, "gpreps-eval"))
+    reward = task.reward(outcome, contexts)
+    error = task.error(outcome, contexts)
+    flags = {**task.flags(outcome, contexts), **task.metrics(outcome, contexts)}
+    rows = []
+    for i in range(contexts.shape[0]):
+        row = {n: float(contexts[i, j]) for j, n in enumerate(task.context_names)}
+        row["reward"] = float(reward[i])
+        row["error"] = float(error[i])
+        row.update({k: float(v[i]) for k, v in flags.items()})
+        row.update({f"omega_{j}": float(omegas[i, j]) for j in range(omegas.shape[1])})
+        rows.append(row)
+    return rows

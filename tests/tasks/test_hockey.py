@@ -1022,8 +1022,7 @@ def test_grid_cells_play_the_grid_as_gpreps_eval_and_pool_the_cells(tmp_path, ca
     nothing into the run directory."""
     from omegaconf import OmegaConf
 
-    from gpreps.cli import evaluate_run
-    from gpreps.config import build_trainer
+    from gpreps.config import build_trainer, evaluate_run
     from tests.experiments import experiment
     from tests.helpers import compose_config
 
