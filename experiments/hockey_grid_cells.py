@@ -22,7 +22,7 @@ from collections import defaultdict
 
 import torch
 
-from gpreps.data import stack_outcomes
+from gpreps.sources.model import episodes_training_data
 
 
 def run_cells(run_dir: str, L: int, seed: int, overrides=()) -> list[dict]:
@@ -39,13 +39,7 @@ def run_cells(run_dir: str, L: int, seed: int, overrides=()) -> list[dict]:
     W = sum(k.startswith("omega_") for k in real[0])
     omegas = torch.tensor([[r[f"omega_{j}"] for j in range(W)] for r in real], dtype=torch.float64)
     episodes = [e for e in tr.store.episodes if not e.failed]
-    graph.fit(
-        task.training_data(
-            torch.stack([e.context for e in episodes]),
-            torch.stack([e.omega for e in episodes]),
-            stack_outcomes(episodes),
-        )
-    )
+    graph.fit(episodes_training_data(task, episodes))
     graph.to(dtype=torch.float32)  # as the sample source rolls out
     with torch.no_grad():
         p = task.rollout(

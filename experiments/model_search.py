@@ -24,7 +24,7 @@ import argparse
 
 import torch
 
-from gpreps.data import stack_outcomes
+from gpreps.sources.model import episodes_training_data
 
 
 def predicted(task, graph, s: torch.Tensor, omegas: torch.Tensor, L: int, g) -> tuple:
@@ -79,13 +79,7 @@ def main(argv=None) -> list[dict]:
     )
     task.check_contexts(contexts)
     episodes = [e for e in tr.store.episodes if not e.failed]
-    graph.fit(
-        task.training_data(
-            torch.stack([e.context for e in episodes]),
-            torch.stack([e.omega for e in episodes]),
-            stack_outcomes(episodes),
-        )
-    )
+    graph.fit(episodes_training_data(task, episodes))
     graph.to(dtype=torch.float32)  # as the sample source rolls out
     cov = a.variance * task.initial_policy().Sigma.to(torch.float64)
     std = cov.diagonal().sqrt()

@@ -130,7 +130,9 @@ def _policy_samples(context_model, M: int, policy, generator) -> tuple[torch.Ten
         return contexts, policy.sample(contexts, generator).to(torch.float64)
 
 
-def _node_data(task, episodes) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+def episodes_training_data(task, episodes) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """Every node's ``(X, Y)`` from stored ``episodes`` (``task.training_data`` on their
+    contexts, omegas and stacked outcomes): what an update fits the graph on."""
     return task.training_data(
         torch.stack([e.context for e in episodes]),
         torch.stack([e.omega for e in episodes]),
@@ -143,7 +145,7 @@ def held_out_errors(graph: ForwardModelGraph, task, episodes, data) -> dict[str,
     it was not fitted on): the RMSE of each node's predictive mean of Y, standardised per output
     dim by the std over ``data`` (the node data it was fitted on) of what the node learns (the
     change, for a delta node); see :func:`standardised_error`."""
-    held_out = _node_data(task, episodes)
+    held_out = episodes_training_data(task, episodes)
     graph = graph.to(dtype=torch.float64, device=torch.device("cpu"))
     out = {}
     with torch.no_grad():
@@ -268,7 +270,7 @@ class ModelRollouts(SampleSource):
 
     def draw(self, episodes, policy, task, generator) -> SampleSet:
         t0 = time.perf_counter()
-        data = _node_data(task, episodes)
+        data = episodes_training_data(task, episodes)
         t_data = time.perf_counter() - t0
         errors = self.model_errors(task, episodes, data)  # before the refit: held out
         errors.update(self.reward_bias(task, episodes))  # the same, through the whole graph
