@@ -47,7 +47,7 @@ def run_cells(run_dir: str, L: int, seed: int, overrides=()) -> list[dict]:
         )
     p = {k: v.double() for k, v in p.items()}
     cl = contexts[:, None].expand(-1, L, -1)
-    pred_err = (cl[..., 2] - task.travel(p)).abs().mean(1)
+    pred_err = task.error(p, cl).mean(1)
     pred_hit = (task.flags(p, cl)["hit"] > 0).double().mean(1)
     return [
         {
