@@ -165,15 +165,29 @@ def slsqp_seed(surrogate, target, z0, scale, omega0, a):
     return np.concatenate([r.x, [release_z]]), float(err[0]), float(c.min()), int(r.nit)
 
 
+def infeasible(task, outcome) -> torch.Tensor:
+    """``(B,)`` bool: the throw pays the task's penalty at some step (and, with the task's
+    ``balance_weight`` > 0, its balance term too)."""
+    bad = (task.penalty_violation(outcome) > 0).any(-1)
+    if task.balance_weight > 0:
+        bad = bad | (task.balance_violation(outcome) > 0).any(-1)
+    return bad
+
+
 def margin_violation(task, outcome, margin: float, limit_margin: float) -> torch.Tensor:
     """``(B,)``: for the ``joint_limits`` penalty, ``sum_t`` of the distance (rad, rad/s) of
     (q, qd) beyond the limits shrunk by ``limit_margin``; for a balance penalty, ``sum_t`` of the
-    distance (m) of the task's balance point outside ``[-heel + margin, toe - margin]``."""
-    if task.penalty == "joint_limits":
-        return task.limit_distance(outcome, limit_margin).sum((-1, -2))
-    x = task.balance_point(outcome, task.penalty).clamp(-10.0, 10.0)
-    out = torch.relu(x - (task.toe - margin)) + torch.relu((-task.heel + margin) - x)
-    return out.sum(-1)
+    distance (m) of the task's balance point outside ``[-heel + margin, toe - margin]``; with
+    ``balance_weight`` > 0 both (the ``balance`` measure's)."""
+
+    def outside_foot(measure):
+        x = task.balance_point(outcome, measure).clamp(-10.0, 10.0)
+        return (torch.relu(x - (task.toe - margin)) + torch.relu((-task.heel + margin) - x)).sum(-1)
+
+    if task.penalty != "joint_limits":
+        return outside_foot(task.penalty)
+    out = task.limit_distance(outcome, limit_margin).sum((-1, -2))
+    return out + outside_foot(task.balance) if task.balance_weight > 0 else out
 
 
 def cross_error(task, outcome, targets):
@@ -207,8 +221,7 @@ class Oracle:
         # the throws to beat: the best so far, scored by this phase's evaluator
         outcome, extra = evaluate(self.to_omega(self.best_z), self.targets)
         task = self.task
-        violation = task.penalty_violation(outcome)
-        bad0 = ((violation > 0).any(-1) | (extra > 0)).numpy()
+        bad0 = (infeasible(task, outcome) | (extra > 0)).numpy()
         err0 = task.error(outcome, self.targets).numpy()
         reward0 = task.reward(outcome, self.targets).numpy()
         best_key = np.where(bad0, -1e9, 0.0) + reward0  # -1e9 * infeasible + reward
@@ -223,10 +236,9 @@ class Oracle:
             zf = zs.reshape(E * P, D)
             outcome, extra = evaluate(self.to_omega(zf), ctx)
             task = self.task
-            violation = task.penalty_violation(outcome)  # (E*P, T)
             terms = task.reward_terms(outcome, ctx)
-            penalty = terms["penalty"] + terms["torque"]
-            bad = (violation > 0).any(-1) | (extra > 0)
+            penalty = sum(v for k, v in terms.items() if k != "error")
+            bad = infeasible(task, outcome) | (extra > 0)
             mv = (margin_violation(task, outcome, a.margin, a.limit_margin) + extra).numpy()
             own_err = task.error(outcome, ctx).numpy()
             r_own = -task.error_weight * own_err - penalty.numpy()
@@ -353,7 +365,7 @@ def main(argv=None) -> None:
             oms = torch.stack([c[0] for c in cs])
             ctx = targets[e].expand(len(cs), 2)
             out = task.simulate(ctx, oms)
-            bad = (task.penalty_violation(out) > 0).any(-1).to(torch.float64)
+            bad = infeasible(task, out).to(torch.float64)
             key = -1e9 * bad + task.reward(out, ctx)
             best = int(key.argmax())
             oracle.best_z[e] = ((oms[best] - omega0) / scale).numpy()

@@ -31,6 +31,12 @@ in N m). The penalty f_c is chosen by ``penalty``:
   the CoP counts as ``liftoff_cop`` m beyond the toe): the strictest, a flat foot that must not
   tip.
 
+Two options beyond the journal, both off by default: ``penalty_margin`` (rad, rad/s) shrinks the
+limits f_c charges by that much (the reward charges a throw that comes within the margin of a
+limit; the ``limits`` flag and ``limit_excess`` keep the limits themselves), and
+``balance_weight`` > 0 adds a fourth cost, that weight x sum_t of the squared distance (m^2) of
+the ``balance`` measure outside the foot, to the joint-limit penalty.
+
 Whatever the penalty, `flags` reports ``limits`` (a joint limit was violated), ``fell`` (the
 ``balance`` measure, the CoM by default, left the foot) and ``cop_fell`` (the CoP did), and
 `metrics` the summed limit violation, the largest excess of the balance measure and of the CoP
@@ -161,6 +167,8 @@ class ThrowingTask(ModelBasedTask):
         error_weight: float = 100.0,
         penalty_weight: float = 1000.0,
         torque_cost: float = 1e-8,
+        penalty_margin: Sequence[float] = (0.0, 0.0),
+        balance_weight: float = 0.0,
         demo_windup_amplitude: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
         demo_swing_amplitude: Sequence[float] = (0.0, 0.0, 0.2, 1.0),
         demo_windup: Sequence[float] = (0.2, 1.0),
@@ -217,9 +225,24 @@ class ThrowingTask(ModelBasedTask):
             ("error_weight", error_weight),
             ("penalty_weight", penalty_weight),
             ("torque_cost", torque_cost),
+            ("balance_weight", balance_weight),
         ):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{key}={value!r} must be finite and >= 0")
+        margin = [float(v) for v in penalty_margin]
+        if len(margin) != 2 or not all(math.isfinite(v) and v >= 0 for v in margin):
+            raise ConfigError(
+                f"penalty_margin={list(penalty_margin)!r} needs 2 finite values >= 0 (rad, rad/s)"
+            )
+        self.penalty_margin = torch.tensor([margin[0]] * 4 + [margin[1]] * 4, dtype=torch.float64)
+        if not bool((self.x_lower + self.penalty_margin <= 0).all()) or not bool(
+            (self.x_upper - self.penalty_margin >= 0).all()
+        ):
+            raise ConfigError(
+                f"penalty_margin={margin} shrinks the limits past the upright start q = 0, qd = 0 "
+                f"(q_lower={list(q_lower)}, q_upper={list(q_upper)}, qd_limit={list(qd_limit)})"
+            )
+        self.balance_weight = float(balance_weight)
         self.error_weight = float(error_weight)
         self.penalty_weight = float(penalty_weight)
         self.torque_cost = float(torque_cost)
@@ -467,9 +490,14 @@ class ThrowingTask(ModelBasedTask):
         the task's ``balance``)."""
         return self.balance_excess(outcome, measure) ** 2
 
-    def limit_distance(self, outcome: Outcome, margin: float = 0.0) -> torch.Tensor:
-        """The distance of x = (q, qd) beyond its limits shrunk by ``margin`` (rad, rad/s) per
-        step and entry ``(B..., T, 8)`` (states 1 .. T; 0 inside)."""
+    def limit_distance(
+        self, outcome: Outcome, margin: float | torch.Tensor = 0.0
+    ) -> torch.Tensor:
+        """The distance of x = (q, qd) beyond its limits shrunk by ``margin`` (rad, rad/s; a
+        number or one per entry ``(8,)``) per step and entry ``(B..., T, 8)`` (states 1 .. T; 0
+        inside)."""
+        if isinstance(margin, torch.Tensor):
+            margin = margin.to(outcome["q"])
         x = torch.cat([outcome["q"][..., 1:, :], outcome["qd"][..., 1:, :]], -1)
         lo, hi = self.x_lower.to(x) + margin, self.x_upper.to(x) - margin
         return torch.relu(lo - x) + torch.relu(x - hi)
@@ -479,17 +507,17 @@ class ThrowingTask(ModelBasedTask):
         entries of (q, qd) (rad or rad/s; 0 inside the limits)."""
         return self.limit_distance(outcome).amax((-1, -2))
 
-    def limit_violation(self, outcome: Outcome) -> torch.Tensor:
+    def limit_violation(self, outcome: Outcome, margin: float | torch.Tensor = 0.0) -> torch.Tensor:
         """The journal's f_c per step ``(B..., T)`` (states 1 .. T): sum over the 8 entries of x
         = (q, qd) of the squared distance beyond ``q_lower`` / ``q_upper`` / ``qd_limit`` (rad,
-        rad/s), zero inside the limits."""
-        return (self.limit_distance(outcome) ** 2).sum(-1)
+        rad/s; shrunk by ``margin``, as :meth:`limit_distance`), zero inside the limits."""
+        return (self.limit_distance(outcome, margin) ** 2).sum(-1)
 
     def penalty_violation(self, outcome: Outcome) -> torch.Tensor:
         """f_c per step ``(B..., T)`` of the task's ``penalty``: :meth:`limit_violation`, or the
         squared excess (m^2) of a balance measure outside the foot."""
         if self.penalty == "joint_limits":
-            return self.limit_violation(outcome)
+            return self.limit_violation(outcome, self.penalty_margin)
         return self.balance_violation(outcome, self.penalty)
 
     def energy(self, outcome: Outcome) -> torch.Tensor:
@@ -502,16 +530,20 @@ class ThrowingTask(ModelBasedTask):
 
     def reward_terms(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """The reward's three costs ``(B...,)``: ``error`` (c1 min_t ||b_t - s||), ``penalty``
-        (c2 sum_t f_c(x_t)) and ``torque`` (c3 sum_t u_t^T u_t); the reward is minus their sum."""
-        return {
+        (c2 sum_t f_c(x_t)) and ``torque`` (c3 sum_t u_t^T u_t); with ``balance_weight`` > 0
+        (beyond the journal) a fourth, ``balance`` (that weight x sum_t of the squared distance
+        (m^2) of the ``balance`` measure outside the foot). The reward is minus their sum."""
+        terms = {
             "error": self.error_weight * self.error(outcome, contexts),
             "penalty": self.penalty_weight * self.penalty_violation(outcome).sum(-1),
             "torque": self.torque_cost * self.energy(outcome),
         }
+        if self.balance_weight > 0:
+            terms["balance"] = self.balance_weight * self.balance_violation(outcome).sum(-1)
+        return terms
 
     def reward(self, outcome: Outcome, contexts: torch.Tensor) -> torch.Tensor:
-        t = self.reward_terms(outcome, contexts)
-        return -t["error"] - t["penalty"] - t["torque"]
+        return -sum(self.reward_terms(outcome, contexts).values())
 
     def flags(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """``limits``: a joint angle or speed left its limits at some step; ``fell``: the

@@ -151,6 +151,51 @@ def test_limit_violation_by_hand():
         ThrowingTask(penalty_weight=float("nan"))
 
 
+def test_penalty_margin_charges_near_a_limit_and_the_flag_keeps_the_limit():
+    """penalty_margin (rad, rad/s) shrinks the limits f_c charges, by hand: a knee at -0.05 rad
+    (0.04 inside its -0.09 limit) pays (0.05 - 0.04)^2 per step with a 0.05 rad margin, a hip
+    speed of 9.5 rad/s (0.5 inside 10) pays (9.5 - (10 - 0.7))^2 with a 0.7 rad/s margin; the
+    `limits` flag and limit_excess see neither."""
+    plain = ThrowingTask()
+    task = ThrowingTask(penalty_margin=(0.05, 0.7))
+    T = 4
+    q = torch.zeros(T + 1, 4, dtype=torch.float64)
+    qd = torch.zeros_like(q)
+    q[1:, 1] = -0.05
+    qd[2, 2] = 9.5
+    out = {"q": q, "qd": qd, "u": torch.zeros(T, 4, dtype=torch.float64)}
+    expected = torch.full((T,), 0.01**2, dtype=torch.float64)
+    expected[1] += 0.2**2
+    torch.testing.assert_close(task.penalty_violation(out), expected)
+    assert float(plain.penalty_violation(out).sum()) == 0.0
+    assert float(task.flags(out, torch.zeros(2).double())["limits"]) == 0.0
+    assert float(task.limit_excess(out)) == 0.0
+    with pytest.raises(ConfigError, match="penalty_margin"):
+        ThrowingTask(penalty_margin=(0.1, 0.0))  # past the knee's -0.09: the upright start
+    with pytest.raises(ConfigError, match="penalty_margin"):
+        ThrowingTask(penalty_margin=(0.01,))
+
+
+def test_balance_weight_adds_the_balance_term_to_the_joint_limit_reward(task):
+    """balance_weight x sum_t (CoM outside the foot)^2 as a fourth cost; the reward is minus the
+    sum of the terms; 0 (the default) keeps the journal's three."""
+    pose = torch.tensor([-0.3, 0.0, 0.0, 0.0], dtype=torch.float64)  # a static lean past the toe
+    out = static_outcome(task, pose)
+    ctx = torch.tensor([10.0, 2.0], dtype=torch.float64)
+    weighted = ThrowingTask(balance_weight=500.0)
+    terms = weighted.reward_terms(out, ctx)
+    assert set(terms) == {"error", "penalty", "torque", "balance"}
+    assert set(task.reward_terms(out, ctx)) == {"error", "penalty", "torque"}
+    excess = task.centre_of_mass_x(out) - task.toe  # the CoM beyond the toe (m), every step
+    assert float(excess.min()) > 0
+    torch.testing.assert_close(terms["balance"], 500.0 * (excess**2).sum())
+    torch.testing.assert_close(
+        weighted.reward(out, ctx), task.reward(out, ctx) - terms["balance"]
+    )
+    with pytest.raises(ConfigError, match="balance_weight"):
+        ThrowingTask(balance_weight=-1.0)
+
+
 def test_initial_policy_throws_about_5_m_and_violates_the_limits(task, initial_throws):
     ctx, omegas, out = initial_throws
     x = landing_x(out["ball"][:1])
