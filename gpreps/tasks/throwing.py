@@ -490,9 +490,7 @@ class ThrowingTask(ModelBasedTask):
         the task's ``balance``)."""
         return self.balance_excess(outcome, measure) ** 2
 
-    def limit_distance(
-        self, outcome: Outcome, margin: float | torch.Tensor = 0.0
-    ) -> torch.Tensor:
+    def limit_distance(self, outcome: Outcome, margin: float | torch.Tensor = 0.0) -> torch.Tensor:
         """The distance of x = (q, qd) beyond its limits shrunk by ``margin`` (rad, rad/s; a
         number or one per entry ``(8,)``) per step and entry ``(B..., T, 8)`` (states 1 .. T; 0
         inside)."""

@@ -189,9 +189,7 @@ def test_balance_weight_adds_the_balance_term_to_the_joint_limit_reward(task):
     excess = task.centre_of_mass_x(out) - task.toe  # the CoM beyond the toe (m), every step
     assert float(excess.min()) > 0
     torch.testing.assert_close(terms["balance"], 500.0 * (excess**2).sum())
-    torch.testing.assert_close(
-        weighted.reward(out, ctx), task.reward(out, ctx) - terms["balance"]
-    )
+    torch.testing.assert_close(weighted.reward(out, ctx), task.reward(out, ctx) - terms["balance"])
     with pytest.raises(ConfigError, match="balance_weight"):
         ThrowingTask(balance_weight=-1.0)
 
