@@ -2,6 +2,7 @@ import math
 
 import pytest
 import torch
+from hydra.utils import instantiate
 
 from gpreps.errors import ConfigError, ShapeError
 from gpreps.tasks.throwing import ThrowingTask, landing_x
@@ -541,3 +542,22 @@ def test_the_model_update_experiments_compose(experiment, policy_features, sampl
     assert algo.episodes_per_update == 1 and run.trainer.max_episodes == 40
     assert algo.learner.policy_features == policy_features
     assert (algo.source.num_samples, algo.source.num_trajectories) == samples
+
+
+def test_the_within_limits_experiment_is_its_override_list():
+    """conf/experiment/throwing_within_limits composes to the override list its page names."""
+    from tests.helpers import compose_config
+
+    run = compose_config(["experiment=throwing_within_limits"])
+    listed = compose_config(
+        [
+            "experiment=throwing_model_updates_quadratic",
+            "algorithm.learner.features=quadratic",
+            "task.penalty_margin=[0.05,0.5]",
+            "task.balance_weight=10000",
+        ]
+    )
+    assert run == listed
+    task = instantiate(run.task)
+    assert task.balance_weight == 10000.0
+    assert task.penalty_margin.tolist() == [0.05] * 4 + [0.5] * 4
