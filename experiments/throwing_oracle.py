@@ -33,7 +33,10 @@ torques inside the limits) is feasible
 and scores ``-reward``; every infeasible throw ranks below every feasible one, by its summed
 margin violation (m per step). The margin keeps the optimum strictly inside the foot: the task's
 own penalty is quadratic and flat at the border, so without it CMA-ES ends on throws that touch
-the border and count as falls. Reported: the task's own error, fall flag and reward of the best
+the border and count as falls. With the task's ``balance_weight`` > 0 (``--set
+balance_weight=...``) a throw must also keep the ``balance`` measure inside the foot shrunk by
+``--margin``; phase 1 does not model that, so such runs start from ``--init-omegas`` with
+``--slsqp-iters 0``. Reported: the task's own error, fall flag and reward of the best
 throw per target (best = no fall first, then the highest reward), re-simulated at the end.
 
     .venv/bin/python experiments/throwing_oracle.py --slsqp-iters 120 --generations 100 \

@@ -546,8 +546,6 @@ def test_the_model_update_experiments_compose(experiment, policy_features, sampl
 
 def test_the_within_limits_experiment_is_its_override_list():
     """conf/experiment/throwing_within_limits composes to the override list its page names."""
-    from tests.helpers import compose_config
-
     run = compose_config(["experiment=throwing_within_limits"])
     listed = compose_config(
         [
