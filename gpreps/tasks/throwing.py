@@ -33,7 +33,8 @@ in N m). The penalty f_c is chosen by ``penalty``:
 
 Two options beyond the journal, both off by default: ``penalty_margin`` (rad, rad/s) shrinks the
 limits f_c charges by that much (the reward charges a throw that comes within the margin of a
-limit; the ``limits`` flag and ``limit_excess`` keep the limits themselves), and
+limit; the ``limits`` flag and ``limit_excess`` keep the limits themselves; with a balance
+``penalty``, which charges no joint limit, a margin is refused), and
 ``balance_weight`` > 0 adds a fourth cost, that weight x sum_t of the squared distance (m^2) of
 the ``balance`` measure outside the foot, to the joint-limit penalty.
 
@@ -241,6 +242,11 @@ class ThrowingTask(ModelBasedTask):
             raise ConfigError(
                 f"penalty_margin={margin} shrinks the limits past the upright start q = 0, qd = 0 "
                 f"(q_lower={list(q_lower)}, q_upper={list(q_upper)}, qd_limit={list(qd_limit)})"
+            )
+        if penalty != "joint_limits" and any(margin):
+            raise ConfigError(
+                f"penalty_margin={margin} shrinks joint limits, but penalty={penalty!r} charges "
+                "no joint limit: set penalty_margin=[0, 0] or penalty=joint_limits"
             )
         self.balance_weight = float(balance_weight)
         self.error_weight = float(error_weight)

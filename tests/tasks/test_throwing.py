@@ -175,6 +175,9 @@ def test_penalty_margin_charges_near_a_limit_and_the_flag_keeps_the_limit():
         ThrowingTask(penalty_margin=(0.1, 0.0))  # past the knee's -0.09: the upright start
     with pytest.raises(ConfigError, match="penalty_margin"):
         ThrowingTask(penalty_margin=(0.01,))
+    with pytest.raises(ConfigError, match="penalty='com' charges no joint limit"):
+        ThrowingTask(penalty="com", penalty_margin=(0.05, 0.0))  # a margin it would ignore
+    assert ThrowingTask(penalty="com").penalty == "com"  # no margin: a balance penalty is fine
 
 
 def test_balance_weight_adds_the_balance_term_to_the_joint_limit_reward(task):
