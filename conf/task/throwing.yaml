@@ -47,6 +47,7 @@ qd_limit: [15.0, 15.0, 10.0, 20.0]
 balance: com                     # the `fell` flag's measure (com | capture_point | cop), whatever the penalty
 release_noise: 0.0               # alpha (journal): N(0, alpha^2 (7.5 cm, 7.5 cm, 30 cm/s, 30 cm/s)^2) on the ball's state at release
 robot_model: dynamics            # the dynamics node: dynamics ((q, qd, u)_t -> (q, qd)_t+1, paper) | tracking (the DMP tracking error)
+release_model: state             # the release node: state ((q, qd)(t_r) -> ball, paper) | hand (the ball's offset from the hand's known kinematics)
 demo_windup_amplitude: [0.0, 0.0, 0.0, 1.0]
 demo_swing_amplitude: [0.0, 0.0, 0.2, 1.0]   # ankle, knee, hip, shoulder (rad): arm swing + a forward lean of the hip
 demo_windup: [0.2, 1.0]          # s

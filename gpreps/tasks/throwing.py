@@ -62,7 +62,11 @@ robot differently: the DMP's reference (q_des, qd_des) is an exact function of o
 dynamics node learns only the tracking error around it, (e, u - u_cmd, q)_t -> e_{t+1} with
 e = (q, qd) - (q_des, qd_des) and u - u_cmd the part of the commanded torque the saturation cut
 off; a predicted throw is the reference plus the predicted error, and away from the data
-(the GP's prior mean) it tracks the reference.
+(the GP's prior mean) it tracks the reference. ``release_model: hand`` does the same for the
+release (beyond the paper): the hand's state at t_r is a known function of (q, qd) (the chain's
+forward kinematics, :meth:`hand_state`), so the release node learns only the ball's offset from
+it (zero without ``release_noise``, the noise with it); the paper's release GP learns the whole
+map from one release per throw.
 
 Initial policy: the DMP imitates a hand-made overhand throw (``demo_*``: a backward wind-up bump
 and a forward swing bump of the shoulder, with a forward lean of the hip during the swing,
@@ -106,6 +110,9 @@ BALANCE_MEASURES = ("com", "capture_point", "cop")
 
 ROBOT_MODELS = ("dynamics", "tracking")
 """What the ``dynamics`` node learns (``robot_model`` in the task YAML; module docstring)."""
+
+RELEASE_MODELS = ("state", "hand")
+"""What the ``release`` node learns (``release_model`` in the task YAML; module docstring)."""
 
 RELEASE_NOISE_STD = (0.075, 0.075, 0.3, 0.3)
 """Std of the ball's state (x, y, vx, vy) at release per unit ``release_noise`` (alpha): 7.5 cm
@@ -179,6 +186,7 @@ class ThrowingTask(ModelBasedTask):
         initial_release_std: float = 0.14,
         balance: str = "com",
         robot_model: str = "dynamics",
+        release_model: str = "state",
         release_noise: float = 0.0,
         far_region: Sequence[float] = (13.0, 3.0),
     ) -> None:
@@ -284,6 +292,11 @@ class ThrowingTask(ModelBasedTask):
                 f"robot_model={robot_model!r} is unknown; allowed: {list(ROBOT_MODELS)}"
             )
         self.robot_model = robot_model
+        if release_model not in RELEASE_MODELS:
+            raise ConfigError(
+                f"release_model={release_model!r} is unknown; allowed: {list(RELEASE_MODELS)}"
+            )
+        self.release_model = release_model
         if not (math.isfinite(release_noise) and release_noise >= 0):
             raise ConfigError(f"release_noise={release_noise!r} must be finite and >= 0")
         self.release_noise = float(release_noise)
@@ -582,7 +595,8 @@ class ThrowingTask(ModelBasedTask):
     def node_data(self, name, contexts, omegas, outcome) -> tuple[torch.Tensor, torch.Tensor]:
         """``dynamics`` (q, qd, u)_t -> (q, qd)_{t+1} (``robot_model: tracking``: (e, u - u_cmd,
         q)_t -> e_{t+1}, e = (q, qd) - (q_des, qd_des) the DMP tracking error, u_cmd the torque
-        before saturation); ``release`` (q, qd)(t_r) -> b_0; ``flight`` b_k -> b_{k+1}."""
+        before saturation); ``release`` (q, qd)(t_r) -> b_0 (``release_model: hand``: b_0 minus
+        the hand's state, :meth:`hand_state`); ``flight`` b_k -> b_{k+1}."""
         out = outcome
         x = torch.cat([out["q"], out["qd"]], -1)  # (N, T+1, 8)
         if name == "dynamics" and self.robot_model == "tracking":
@@ -596,7 +610,10 @@ class ThrowingTask(ModelBasedTask):
             X = torch.cat([x[:, :-1], out["u"]], -1)
             return X.reshape(-1, 12), x[:, 1:].reshape(-1, 8)
         if name == "release":  # the state at the true t_r (interpolated within the step)
-            return self.state_at(x, out["release"]), out["ball"][:, 0]
+            x_rel = self.state_at(x, out["release"])
+            if self.release_model == "hand":  # the ball's offset from the hand's known state
+                return x_rel, out["ball"][:, 0] - self.hand_state(x_rel[:, :4], x_rel[:, 4:])
+            return x_rel, out["ball"][:, 0]
         if name == "flight":
             ball = out["ball"]
             keep = before_landing(ball[..., 1])  # the flight until (just past) the landing
@@ -606,8 +623,8 @@ class ThrowingTask(ModelBasedTask):
     def true_node(self, name: str):
         """The simulator's answer for ``dynamics`` ((q, qd, u)_t -> (q, qd)_{t+1}: the RK4 step
         of the chain; ``robot_model: dynamics`` only), ``release`` ((q, qd)(t_r) -> the hand's
-        state, without ``release_noise``) or ``flight`` (b_k -> b_{k+1}: one ``ball_dt`` of the
-        drag flight)."""
+        state, without ``release_noise``; ``release_model: state`` only) or ``flight`` (b_k ->
+        b_{k+1}: one ``ball_dt`` of the drag flight)."""
         from gpreps.models.graph import KnownNode
 
         task = self
@@ -627,12 +644,15 @@ class ThrowingTask(ModelBasedTask):
             raise KeyError(f"ThrowingTask has no forward-model node {name!r}")
         if name == "dynamics" and self.robot_model != "dynamics":
             raise NotImplementedError("true_node('dynamics') needs robot_model: dynamics")
+        if name == "release" and self.release_model != "state":
+            raise NotImplementedError("true_node('release') needs release_model: state")
         return TrueNode(name)
 
     def rollout(self, graph, contexts, omegas, L: int, generator) -> Outcome:
         """L predicted throws per (context, omega): the controller in the loop of the
         dynamics GP (or, ``robot_model: tracking``, of the tracking-error GP around the DMP's
-        reference), the release GP at t_r, then the flight GP. Fields ``(M, L, ...)``."""
+        reference), the release GP at t_r (``release_model: hand``: the hand's state plus the GP's
+        offset), then the flight GP. Fields ``(M, L, ...)``."""
         M = omegas.shape[0]
         o = {"dtype": omegas.dtype, "device": omegas.device}
         des = [d.to(**o)[:, None] for d in self.desired(omegas.to(torch.float64))]
@@ -661,6 +681,8 @@ class ThrowingTask(ModelBasedTask):
             us.append(u)
         x_rel = self.state_at(torch.cat([torch.stack(qs, -2), torch.stack(qds, -2)], -1), release)
         b = graph["release"].sample(x_rel, noise[self.steps, ..., :4])
+        if self.release_model == "hand":  # the learned offset from the hand's known state
+            b = b + self.hand_state(x_rel[..., :4], x_rel[..., 4:])
         path = [b]
         flight = graph["flight"]
         for k in range(self.ball_steps):

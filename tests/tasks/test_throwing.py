@@ -525,6 +525,36 @@ def test_true_nodes_reproduce_the_simulator_through_the_rollout(task, initial_th
         ThrowingTask(robot_model="tracking").true_node("dynamics")
 
 
+def test_release_model_hand_learns_the_offset_from_the_hands_kinematics(task, initial_throws):
+    """``release_model: hand``: the release node's target is b_0 minus the hand's state at t_r,
+    zero for a noiseless release (the ball leaves from the hand), and the rollout adds the
+    hand's state back: a release node that predicts a zero offset, with the simulator's other
+    nodes, gives the simulated throw back (the chain's kinematics: tests/sim)."""
+    from gpreps.models.graph import ForwardModelGraph, KnownNode
+
+    ctx, omegas, out = initial_throws
+    hand = ThrowingTask(release_model="hand")
+    X, Y = hand.node_data("release", ctx, omegas, out)
+    assert X.shape == (2, 8) and Y.shape == (2, 4)
+    torch.testing.assert_close(Y, torch.zeros_like(Y), rtol=0, atol=1e-12)
+    X0, Y0 = task.node_data("release", ctx, omegas, out)  # the paper's: the ball itself
+    torch.testing.assert_close(X0, X)
+    torch.testing.assert_close(Y0, out["ball"][:, 0])
+
+    class ZeroOffset(KnownNode):
+        def function(self, X):
+            return torch.zeros(*X.shape[:-1], 4, dtype=X.dtype)
+
+    nodes = {n: hand.true_node(n) for n in ("dynamics", "flight")}
+    graph = ForwardModelGraph({**nodes, "release": ZeroOffset("release")})
+    pred = hand.rollout(graph, ctx, omegas, 2, torch.Generator().manual_seed(0))
+    torch.testing.assert_close(pred["ball"][:, 1], out["ball"], rtol=1e-9, atol=1e-9)
+    with pytest.raises(NotImplementedError, match="release_model"):
+        hand.true_node("release")
+    with pytest.raises(ConfigError, match="release_model='kinematic'"):
+        ThrowingTask(release_model="kinematic")
+
+
 @pytest.mark.parametrize(
     "experiment, policy_features, samples",
     [
