@@ -42,7 +42,7 @@ from hydra.utils import instantiate
 
 from gpreps.bench.update import build, compose
 from gpreps.data import EpisodeStore
-from gpreps.sources.model import _node_data, held_out_errors
+from gpreps.sources.model import episodes_training_data, held_out_errors
 
 
 def long_horizon(task, graph, episodes, L: int, seed: int) -> dict[str, float]:
@@ -71,7 +71,7 @@ def fit_along(task, cfg, episodes, sizes, held_out: int, L: int) -> list[dict[st
     rows = []
     for E in sizes:
         seen, new = episodes[:E], episodes[E : E + held_out]
-        data = _node_data(task, seen)
+        data = episodes_training_data(task, seen)
         t0 = time.perf_counter()
         graph.fit(data)
         row = {"E": E, "fit_s": time.perf_counter() - t0}
@@ -107,6 +107,13 @@ def main(argv=None) -> None:
     p.add_argument("--held-out", type=int, default=5)
     p.add_argument("--trajectories", type=int, default=20, help="L of the long-horizon check")
     p.add_argument("--variant", action="append", default=[], metavar="NAME=OVERRIDE[,OVERRIDE]")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="OVERRIDE",
+        help="an override of the task and of every variant (e.g. experiment=... or task.X=...)",
+    )
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
@@ -117,7 +124,7 @@ def main(argv=None) -> None:
         variants[name] = [o for o in rest.split(",") if o]
     out = Path(args.out or f"outputs/model_fits/{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
-    base = compose(args.task, [f"seed={args.seed}"])
+    base = compose(args.task, [f"seed={args.seed}", *args.set])
     task = instantiate(base.task)
     if args.run:
         episodes = [e for e in EpisodeStore(Path(args.run) / "episodes").episodes if not e.failed]
@@ -132,7 +139,9 @@ def main(argv=None) -> None:
         f"held out {args.held_out}, torch threads {torch.get_num_threads()}",
         flush=True,
     )
-    cfgs = {n: compose(args.task, [f"seed={args.seed}", *o]) for n, o in variants.items()}
+    cfgs = {
+        n: compose(args.task, [f"seed={args.seed}", *args.set, *o]) for n, o in variants.items()
+    }
     rows = []
     for name, overrides in variants.items():
         print(f"variant {name}: {' '.join(overrides) or '(the defaults)'}", flush=True)
