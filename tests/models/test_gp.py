@@ -31,6 +31,7 @@ from gpreps.models.gp import (
     PredictWorkspace,
     SparseGP,
     SparseGPMarginalLogLikelihood,
+    cached_mean,
     cached_predict,
 )
 from gpreps.models.gp.kernels import _SparseGPModel
@@ -394,6 +395,24 @@ def test_batch_shapes_workspace_and_sampling(fitted):
     torch.testing.assert_close(
         var - lat_var, gp.cache.noise.float() * gp.cache.y_scale.float() ** 2 + 0 * var
     )
+
+
+def test_cached_mean_is_the_predictive_mean_against_gpytorch(fitted):
+    """The mean-only path (a roll-out with sample_scale 0) gives GPyTorch's predictive mean,
+    in float64 and float32, for batch shapes, with and without a workspace."""
+    gp, X, _, Xt = fitted
+    ref_mean, ref_var = gp.gpytorch_predict(Xt)
+    scale = ref_mean.abs() + ref_var.sqrt()
+    _close(cached_mean(gp.cache, Xt), ref_mean, scale, RTOL64)
+    c32 = gp.cache.to(dtype=torch.float32)
+    ws = PredictWorkspace()
+    m32 = cached_mean(c32, Xt.float().reshape(4, 10, 2), workspace=ws)
+    assert m32.shape == (4, 10, 3) and m32.dtype == torch.float32
+    _close(m32.reshape(40, 3).double(), ref_mean, scale, TOL32)
+    both = cached_mean(c32, Xt.float(), workspace=ws), cached_predict(c32, Xt.float())[0]
+    _close(both[0].double(), both[1].double(), scale, 1e-3)  # float32 sums in another order (~4e-5)
+    with pytest.raises(ShapeError, match="X has shape"):
+        cached_mean(gp.cache, torch.zeros(5, 3, dtype=torch.float64))
 
 
 def test_shared_kernel_equals_independent_for_identical_outputs():

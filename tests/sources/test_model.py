@@ -109,7 +109,12 @@ def test_sample_scale_tempers_the_draws_around_the_mean():
     mean, var = full.predict(Xs)
     torch.testing.assert_close(full.sample(Xs, noise), mean + var.sqrt() * noise)
     torch.testing.assert_close(half.sample(Xs, noise), mean + 0.5 * var.sqrt() * noise)
-    torch.testing.assert_close(zero.sample(Xs, noise), mean)
+    torch.testing.assert_close(zero.sample(Xs, noise), mean)  # the mean-only path
+    from gpreps.errors import ShapeError
+
+    for node in (full, zero):
+        with pytest.raises(ShapeError, match="noise has shape"):
+            node.sample(Xs, noise[:, :1])
     with pytest.raises(ConfigError, match="sample_scale"):
         GPNode("d", sample_scale=-1.0)
 

@@ -13,8 +13,9 @@ Modules:
 | ------------ | -------------------------------------------------------------------------- |
 | ``kernels``  | RBF Gram matrices, jitter, strict Cholesky; GPyTorch FITC / VFE kernels    |
 | ``evidence`` | :class:`SparseGPMarginalLogLikelihood` (training objective and gradient)   |
-| ``cache``    | :class:`PredictiveCache`, :func:`cached_predict`, :func:`sample_predictive` |
-|              | and :class:`PredictWorkspace`, plain torch: what the rollout uses          |
+| ``cache``    | :class:`PredictiveCache`, :func:`cached_predict`, :func:`sample_predictive`|
+|              | :func:`cached_mean` (the mean alone) and :class:`PredictWorkspace`, plain  |
+|              | torch: what the rollout uses                                               |
 | ``model``    | :class:`SparseGP`: options, ``fit``, ``predict``, ``sample``, export        |
 
 A forward-model node (:class:`gpreps.models.graph.GPNode`) and GP direct
@@ -78,6 +79,7 @@ factorisation are float64; the cache can be converted for rollouts (``cache.to(f
 from gpreps.models.gp.cache import (
     PredictiveCache,
     PredictWorkspace,
+    cached_mean,
     cached_predict,
     sample_predictive,
 )
@@ -101,6 +103,7 @@ __all__ = [
     "SparseGP",
     "SparseGPMarginalLogLikelihood",
     "VFEKernel",
+    "cached_mean",
     "cached_predict",
     "gp_factory",
     "sample_predictive",

@@ -201,6 +201,7 @@ class PredictiveCache:
             "Za": Za.contiguous(),
             "logsf2": logsf2.view(K, 1, 1),
             "RA": RA.contiguous(),
+            "A": RA[..., self.num_inducing :].contiguous(),  # alpha's columns (mean only)
             "y_shift": self.y_shift,
             "y_scale": self.y_scale,
             "neg_ys2": -ys2,
@@ -311,6 +312,33 @@ def cached_predict(
         var.clamp_(min=0.0)
     var.clamp_(min=torch.finfo(x.dtype).tiny)
     return mean.reshape(*batch, D), var.reshape(*batch, D)
+
+
+def cached_mean(
+    cache: PredictiveCache, X: Tensor, workspace: PredictWorkspace | None = None
+) -> Tensor:
+    """The predictive mean of :func:`cached_predict` alone, ``c + k*^T alpha`` (B..., D): its
+    cost is linear in the pseudo inputs ``m``, where the variance's ``||R^T k*||^2`` is
+    quadratic (a roll-out that propagates the mean needs no variance)."""
+    d = cache.input_dim
+    if X.ndim < 1 or X.shape[-1] != d:
+        raise ShapeError(f"X has shape {tuple(X.shape)}, expected (B..., {d})")
+    batch = X.shape[:-1]
+    x = X.reshape(-1, d).to(dtype=cache.dtype, device=cache.device)
+    n = x.shape[0]
+    K, m, D = cache.num_kernels, cache.num_inducing, cache.output_dim
+    f = cache._fast
+    ws = workspace if workspace is not None else PredictWorkspace()
+    xa = ws.get("sgp_xa", (K, n, d + 2), x)  # [x_l, |x_l|^2, 1], as in cached_predict
+    xl = torch.addcmul(f["b"], x.unsqueeze(0), f["w"], out=xa[..., :d])
+    torch.linalg.vecdot(xl, xl, out=xa[..., d])
+    xa[..., d + 1].fill_(1.0)
+    kern = torch.bmm(xa, f["Za"], out=ws.get("sgp_kern", (K, n, m), x))
+    kern.clamp_(max=f["logsf2"]).exp_()
+    ka = torch.bmm(kern, f["A"], out=ws.get("sgp_ka", (K, n, f["A"].shape[-1]), x))
+    mean_s = ka[..., 0].T if K == D else ka[0, :, :D]
+    mean = torch.addcmul(f["y_shift"], mean_s, f["y_scale"])
+    return mean.reshape(*batch, D)
 
 
 def sample_predictive(
