@@ -592,3 +592,21 @@ def test_the_within_limits_experiment_is_its_override_list():
     task = instantiate(run.task)
     assert task.balance_weight == 10000.0
     assert task.penalty_margin.tolist() == [0.05] * 4 + [0.5] * 4
+
+
+def test_the_accurate_models_experiment_is_its_override_list():
+    """conf/experiment/throwing_accurate_models composes to throwing_within_limits plus the
+    three model overrides its page names, and the dynamics node it builds propagates the mean."""
+    run = compose_config(["experiment=throwing_accurate_models"])
+    listed = compose_config(
+        [
+            "experiment=throwing_within_limits",
+            "task.release_model=hand",
+            "model.nodes.dynamics.sample_scale=0.0",
+            "model.nodes.dynamics.gp.num_inducing=300",
+        ]
+    )
+    assert run == listed
+    graph = instantiate(run.model)
+    assert graph["dynamics"].sample_scale == 0.0
+    assert instantiate(run.task).release_model == "hand"
