@@ -242,6 +242,26 @@ class PredictWorkspace:
         self._buffers.clear()
 
 
+def _flat_inputs(cache: PredictiveCache, X: Tensor) -> tuple[Tensor, torch.Size]:
+    """``X (B..., d)`` checked, flattened to ``(P, d)`` in the cache's dtype and device."""
+    d = cache.input_dim
+    if X.ndim < 1 or X.shape[-1] != d:
+        raise ShapeError(f"X has shape {tuple(X.shape)}, expected (B..., {d})")
+    return X.reshape(-1, d).to(dtype=cache.dtype, device=cache.device), X.shape[:-1]
+
+
+def _kernel(cache: PredictiveCache, x: Tensor, ws: PredictWorkspace) -> Tensor:
+    """``k(x, z): (K, n, m)`` for flat inputs ``x (n, d)``, in ``ws``'s buffers."""
+    f, (n, d) = cache._fast, x.shape
+    K, m = cache.num_kernels, cache.num_inducing
+    xa = ws.get("sgp_xa", (K, n, d + 2), x)  # [x_l, |x_l|^2, 1]
+    xl = torch.addcmul(f["b"], x.unsqueeze(0), f["w"], out=xa[..., :d])
+    torch.linalg.vecdot(xl, xl, out=xa[..., d])
+    xa[..., d + 1].fill_(1.0)
+    kern = torch.bmm(xa, f["Za"], out=ws.get("sgp_kern", (K, n, m), x))  # log k(x, z)
+    return kern.clamp_(max=f["logsf2"]).exp_()
+
+
 def cached_predict(
     cache: PredictiveCache,
     X: Tensor,
@@ -272,11 +292,7 @@ def cached_predict(
     Returns:
         mean: (B..., D); var: (B..., D), clamped to ``>= finfo.tiny``.
     """
-    d = cache.input_dim
-    if X.ndim < 1 or X.shape[-1] != d:
-        raise ShapeError(f"X has shape {tuple(X.shape)}, expected (B..., {d})")
-    batch = X.shape[:-1]
-    x = X.reshape(-1, d).to(dtype=cache.dtype, device=cache.device)
+    x, batch = _flat_inputs(cache, X)
     P = x.shape[0]
     K, m, D = cache.num_kernels, cache.num_inducing, cache.output_dim
     f = cache._fast
@@ -294,12 +310,7 @@ def cached_predict(
     for start in range(0, P, chunk_size):
         stop = min(start + chunk_size, P)
         n = stop - start
-        xa = ws.get("sgp_xa", (K, n, d + 2), x)  # [x_l, |x_l|^2, 1]
-        xl = torch.addcmul(f["b"], x[start:stop].unsqueeze(0), f["w"], out=xa[..., :d])
-        torch.linalg.vecdot(xl, xl, out=xa[..., d])
-        xa[..., d + 1].fill_(1.0)
-        kern = torch.bmm(xa, f["Za"], out=ws.get("sgp_kern", (K, n, m), x))  # log k(x, z)
-        kern.clamp_(max=f["logsf2"]).exp_()  # (K, n, m): k(x, z)
+        kern = _kernel(cache, x[start:stop], ws)  # (K, n, m): k(x, z)
         kr = torch.bmm(kern, RA, out=ws.get("sgp_kr", (K, n, W), x))
         quad = torch.linalg.vector_norm(kr[..., :m], dim=-1, out=ws.get("sgp_q", (K, n), x))
         quad.square_()  # (K, n): k^T Q k
@@ -320,21 +331,11 @@ def cached_mean(
     """The predictive mean of :func:`cached_predict` alone, ``c + k*^T alpha`` (B..., D): its
     cost is linear in the pseudo inputs ``m``, where the variance's ``||R^T k*||^2`` is
     quadratic (a roll-out that propagates the mean needs no variance)."""
-    d = cache.input_dim
-    if X.ndim < 1 or X.shape[-1] != d:
-        raise ShapeError(f"X has shape {tuple(X.shape)}, expected (B..., {d})")
-    batch = X.shape[:-1]
-    x = X.reshape(-1, d).to(dtype=cache.dtype, device=cache.device)
-    n = x.shape[0]
-    K, m, D = cache.num_kernels, cache.num_inducing, cache.output_dim
-    f = cache._fast
+    x, batch = _flat_inputs(cache, X)
+    K, D, f = cache.num_kernels, cache.output_dim, cache._fast
     ws = workspace if workspace is not None else PredictWorkspace()
-    xa = ws.get("sgp_xa", (K, n, d + 2), x)  # [x_l, |x_l|^2, 1], as in cached_predict
-    xl = torch.addcmul(f["b"], x.unsqueeze(0), f["w"], out=xa[..., :d])
-    torch.linalg.vecdot(xl, xl, out=xa[..., d])
-    xa[..., d + 1].fill_(1.0)
-    kern = torch.bmm(xa, f["Za"], out=ws.get("sgp_kern", (K, n, m), x))
-    kern.clamp_(max=f["logsf2"]).exp_()
+    kern = _kernel(cache, x, ws)
+    n = x.shape[0]
     ka = torch.bmm(kern, f["A"], out=ws.get("sgp_ka", (K, n, f["A"].shape[-1]), x))
     mean_s = ka[..., 0].T if K == D else ka[0, :, :D]
     mean = torch.addcmul(f["y_shift"], mean_s, f["y_scale"])
