@@ -124,7 +124,8 @@ def main(argv=None) -> None:
         variants[name] = [o for o in rest.split(",") if o]
     out = Path(args.out or f"outputs/model_fits/{time.strftime('%Y%m%d-%H%M%S')}")
     out.mkdir(parents=True, exist_ok=True)
-    base = compose(args.task, [f"seed={args.seed}", *args.set])
+    common = [f"seed={args.seed}", *args.set]  # of the task and every variant
+    base = compose(args.task, common)
     task = instantiate(base.task)
     if args.run:
         episodes = [e for e in EpisodeStore(Path(args.run) / "episodes").episodes if not e.failed]
@@ -139,9 +140,7 @@ def main(argv=None) -> None:
         f"held out {args.held_out}, torch threads {torch.get_num_threads()}",
         flush=True,
     )
-    cfgs = {
-        n: compose(args.task, [f"seed={args.seed}", *args.set, *o]) for n, o in variants.items()
-    }
+    cfgs = {n: compose(args.task, [*common, *o]) for n, o in variants.items()}
     rows = []
     for name, overrides in variants.items():
         print(f"variant {name}: {' '.join(overrides) or '(the defaults)'}", flush=True)

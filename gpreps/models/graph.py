@@ -30,7 +30,7 @@ from typing import Any
 
 import torch
 
-from gpreps.errors import ConfigError, ModelFitError, ShapeError
+from gpreps.errors import ConfigError, ModelFitError
 
 log = logging.getLogger(__name__)
 
@@ -242,23 +242,15 @@ class GPNode(Node):
         return mean, var
 
     def sample(self, X: torch.Tensor, noise: torch.Tensor) -> torch.Tensor:
-        from gpreps.models.gp.cache import PredictWorkspace, cached_mean, sample_predictive
+        from gpreps.models.gp.cache import PredictWorkspace, sample_predictive
 
         if self._cache is None:
             raise ModelFitError(f"node {self.name!r} is used before it was fitted")
         if self._workspace is None:
             self._workspace = PredictWorkspace()  # scratch buffers reused across steps
-        if self.sample_scale == 0.0:  # mean propagation: no variance to compute
-            if tuple(noise.shape) != (*X.shape[:-1], self._cache.output_dim):
-                raise ShapeError(
-                    f"noise has shape {tuple(noise.shape)}, expected "
-                    f"{(*X.shape[:-1], self._cache.output_dim)}"
-                )
-            y = cached_mean(self._cache, X, workspace=self._workspace)
-        else:
-            if self.sample_scale != 1.0:
-                noise = noise * self.sample_scale
-            y = sample_predictive(self._cache, X, noise, workspace=self._workspace)
+        y = sample_predictive(
+            self._cache, X, noise, workspace=self._workspace, scale=self.sample_scale
+        )  # sample_scale 0: the mean alone, no variance computed
         if self.delta:
             y = y + self._base(X)
         if self.angle_dims:

@@ -348,8 +348,10 @@ def sample_predictive(
     noise: Tensor,
     include_noise: bool = True,
     workspace: PredictWorkspace | None = None,
+    scale: float = 1.0,
 ) -> Tensor:
-    """``mean + sqrt(var) * noise``: one draw of the (marginal) predictive per input.
+    """``mean + scale * sqrt(var) * noise``: one draw of the (marginal) predictive per input
+    (``scale`` < 1 a tempered draw; 0 the mean, by :func:`cached_mean`, no variance computed).
 
     Args:
         cache: a :class:`PredictiveCache`.
@@ -357,6 +359,7 @@ def sample_predictive(
         noise: (B..., D) standard normal draws (drawn up front by the sampler).
         include_noise: sample a noisy observation (True) or the latent function value.
         workspace: see :func:`cached_predict`.
+        scale: the factor on the predictive std (a node's ``sample_scale``), >= 0.
 
     Returns:
         (B..., D) samples in raw units.
@@ -364,5 +367,8 @@ def sample_predictive(
     want = (*X.shape[:-1], cache.output_dim)
     if tuple(noise.shape) != want:
         raise ShapeError(f"noise has shape {tuple(noise.shape)}, expected {want}")
+    if scale == 0.0:
+        return cached_mean(cache, X, workspace=workspace)
     mean, var = cached_predict(cache, X, include_noise=include_noise, workspace=workspace)
-    return mean.addcmul_(var.sqrt_(), noise.to(dtype=mean.dtype, device=mean.device))
+    std = var.sqrt_() if scale == 1.0 else var.sqrt_().mul_(scale)
+    return mean.addcmul_(std, noise.to(dtype=mean.dtype, device=mean.device))
