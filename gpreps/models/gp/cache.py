@@ -369,6 +369,7 @@ def sample_predictive(
         raise ShapeError(f"noise has shape {tuple(noise.shape)}, expected {want}")
     if scale == 0.0:
         return cached_mean(cache, X, workspace=workspace)
+    if scale != 1.0:
+        noise = noise * scale  # as GPNode did before: the same draws to the last bit
     mean, var = cached_predict(cache, X, include_noise=include_noise, workspace=workspace)
-    std = var.sqrt_() if scale == 1.0 else var.sqrt_().mul_(scale)
-    return mean.addcmul_(std, noise.to(dtype=mean.dtype, device=mean.device))
+    return mean.addcmul_(var.sqrt_(), noise.to(dtype=mean.dtype, device=mean.device))
