@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import datetime
 import importlib
+import inspect
 import json
 import operator
 import re
@@ -309,15 +310,35 @@ def _upgraded(old: dict) -> dict:
     return {**old, "task": upgrade(task)} if upgrade is not None else old
 
 
+def _is_added_default(flat: dict, key: str, value) -> bool:
+    """Whether ``key`` of a flattened config is an argument of its node's ``_target_`` whose
+    default is ``value``: a setting added to the YAML after a run was started, at the value
+    the run had without it."""
+    node, _, name = key.rpartition(".")
+    target = flat.get(f"{node}._target_" if node else "_target_")
+    if not isinstance(target, str):
+        return False
+    try:
+        parameter = inspect.signature(get_class(target)).parameters.get(name)
+    except Exception:
+        return False
+    return (
+        parameter is not None
+        and parameter.default is not inspect.Parameter.empty
+        and (type(parameter.default) is type(value) and parameter.default == value)
+    )
+
+
 def config_differences(old: dict, new: dict) -> tuple[dict, dict]:
     """``(refused, allowed)``: ``{key: (old, new)}`` of the keys whose value differs between two
     resolved configs, split by :data:`SAFE_TO_CHANGE` (a ``_target_`` that only moved,
-    :data:`MOVED_TARGETS`, is no difference)."""
+    :data:`MOVED_TARGETS`, is no difference; nor is a key the old config lacks whose new value
+    is its class's default, e.g. ``algorithm.source.omegas_per_context: 1``)."""
     fo, fn = _current_targets(flatten(old)), _current_targets(flatten(new))
     refused, allowed = {}, {}
     for k in sorted(set(fo) | set(fn)):
         a, b = fo.get(k, _MISSING), fn.get(k, _MISSING)
-        if a == b:
+        if a == b or (a is _MISSING and _is_added_default(fn, k, b)):
             continue
         pair = (None if a is _MISSING else a, None if b is _MISSING else b)
         safe = any(k == p or k.startswith(p + ".") for p in SAFE_TO_CHANGE)

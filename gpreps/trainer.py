@@ -491,6 +491,12 @@ class Trainer:
                 f"(context {task.context_dim}, omega {task.omega_dim})"
             )
         source.check(task)  # e.g. the forward-model nodes against the task's, before any episode
+        if getattr(learner, "per_context", False) and getattr(source, "omegas_per_context", 1) < 2:
+            raise ConfigError(
+                "algorithm.learner.features=per_context needs several omegas per context: "
+                f"algorithm.source.omegas_per_context >= 2 ({type(source).__name__} has "
+                f"{getattr(source, 'omegas_per_context', 'no such setting')})"
+            )
         check_task_before_episodes(task)  # what is free to check: no episode, no random number
         self.iteration = 0
         self.metrics: list[dict[str, float]] = []

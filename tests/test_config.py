@@ -45,6 +45,20 @@ def test_every_experiment_composes(experiment, tmp_path):
     build_trainer(cfg, tmp_path)
 
 
+def test_per_context_value_needs_several_omegas_per_context(tmp_path):
+    base = [
+        "task=cannon",
+        "algorithm=gpreps",
+        "logger=none",
+        "algorithm.learner.features=per_context",
+    ]
+    with pytest.raises(ConfigError, match=r"features=per_context.*omegas_per_context >= 2"):
+        build_trainer(compose_config(base), tmp_path / "one")
+    cfg = compose_config([*base, "algorithm.source.omegas_per_context=5"])
+    assert build_trainer(cfg, tmp_path / "five").source.omegas_per_context == 5
+    assert not (tmp_path / "one").exists()  # refused before the store was opened
+
+
 def test_unknown_group_option_is_named():
     with pytest.raises(MissingConfigException, match="nosuchtask"):
         compose_config(["task=nosuchtask"])
@@ -188,3 +202,26 @@ def test_a_run_config_naming_the_old_pilco_source_builds_and_resumes(tmp_path):
     other = compose_config([*OLD_PILCO_SOURCE, "algorithm.source.max_points=50"])
     with pytest.raises(ConfigError, match="algorithm.source.max_points"):
         guard_resume(other, run_dir)  # the guard still compares everything else
+
+
+def test_a_run_config_written_before_a_setting_was_added_resumes_at_its_default(tmp_path):
+    """A run started before ``algorithm.source.omegas_per_context`` was in the YAML resumes
+    with today's config, whose value is the class's default (the run had it without the key);
+    any other value is refused."""
+    from gpreps.config import guard_resume, run_config_path
+
+    base = ["task=cannon", "algorithm=gpreps", "logger=none"]
+    old = OmegaConf.create(OmegaConf.to_container(compose_config(base)))
+    del old.algorithm.source["omegas_per_context"]
+    run_dir = tmp_path / "run"
+    run_config_path(run_dir).parent.mkdir(parents=True)
+    run_config_path(run_dir).write_text(OmegaConf.to_yaml(old))
+    assert guard_resume(compose_config(base), run_dir) == {}
+    changed = compose_config([*base, "algorithm.source.omegas_per_context=5"])
+    with pytest.raises(ConfigError, match=r"omegas_per_context \(None -> 5\)"):
+        guard_resume(changed, run_dir)
+    other = compose_config([*base, "algorithm.source.num_trajectories=3"])
+    del old.algorithm.source["num_trajectories"]  # a missing key whose value is not the default
+    run_config_path(run_dir).write_text(OmegaConf.to_yaml(old))
+    with pytest.raises(ConfigError, match="num_trajectories"):
+        guard_resume(other, run_dir)

@@ -2,7 +2,7 @@
 learner:
   _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 1.0
-  features: linear         # phi(s) of the value function V(s) (eq. 4): linear | quadratic
+  features: linear         # phi(s) of the value function V(s) (eq. 4): linear | quadratic | per_context
   policy_features: linear  # phi(s) of the policy mean a + A phi(s): linear (paper) | quadratic
   covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (docs/results/upper_level_learners.md)
   max_entropy_loss: 1.0    # nats per update (covariance: entropy)
@@ -11,6 +11,7 @@ source:
   graph: ${model}          # conf/model/<task>.yaml
   num_samples: 500             # M
   num_trajectories: 20         # L
+  omegas_per_context: 1        # K: M / K contexts with K omegas each (K > 1 for learner.features: per_context)
   dtype: float32
   device: cpu
 initial_episodes: 10

@@ -68,7 +68,13 @@ from gpreps.policies.upper import (
     check_covariance_fit,
 )
 
-__all__ = ["ContextFeatures", "ContextualREPS", "DualResult", "solve_dual"]
+__all__ = [
+    "ContextFeatures",
+    "ContextualREPS",
+    "DualResult",
+    "solve_dual",
+    "solve_dual_per_context",
+]
 
 log = logging.getLogger(__name__)
 
@@ -314,14 +320,133 @@ def solve_dual(returns: Tensor, features: Tensor, epsilon: float) -> DualResult:
     return result(w, eta, theta, True, f"{note}; KL={kl:.6g}, epsilon={eps:.6g}")
 
 
+def solve_dual_per_context(returns: Tensor, groups: Tensor, epsilon: float) -> DualResult:
+    """The dual with a value V free at each context: ``solve_dual`` with one indicator feature
+    per group of samples that share a context, solved in closed form but for eta.
+
+    With phi(s) the indicator of s's group g (of n_g samples), the feature constraint gives
+    every group its share n_g / N of the weight, theta*(eta)_g = eta log mean_{i in g}
+    exp(R_i / eta), and within a group the weights are a softmax of R / eta; eta is shared, the
+    root of KL(eta) = epsilon with KL = sum_g (n_g / N) KL_g. It is the E-step of MPO
+    (Abdolmaleki et al., "Maximum a Posteriori Policy Optimisation", ICLR 2018) on a sampled
+    context with several omegas: a context whose returns are all far below the others' still
+    weighs its share, where a V linear or quadratic in s cannot follow a sharp drop and leaves
+    such a context without weight (its policy mean then follows the fit to the rest).
+
+    Args:
+        returns: (N,) finite returns.
+        groups: (N,) integer group index of each sample (the context it shares).
+        epsilon: KL bound (> 0).
+
+    Returns:
+        DualResult: weights (N,), eta (0.0 when the bound is inactive: epsilon at least
+        sum_g (n_g / N) log(n_g / #maxima_g), weights on each group's best samples; ``inf``
+        when every group's returns are constant), theta (G,) the value of each group in index
+        order, realised KL, success, message.
+
+    Raises:
+        ConfigError: epsilon not finite and > 0.
+        ShapeError: returns not (N,) with N >= 1, groups not (N,) of integers.
+        ValueError: non-finite returns.
+    """
+    eps = _check_epsilon(epsilon)
+    if returns.ndim != 1 or returns.shape[0] < 1:
+        raise ShapeError(f"returns has shape {tuple(returns.shape)}, expected (N,) with N >= 1")
+    N = returns.shape[0]
+    if groups.shape != (N,) or groups.dtype.is_floating_point or groups.dtype == torch.bool:
+        raise ShapeError(
+            f"groups has shape {tuple(groups.shape)} and dtype {groups.dtype}, "
+            f"expected ({N},) integers"
+        )
+    check_finite("returns", returns)
+    w_dtype = returns.dtype if returns.dtype.is_floating_point else torch.float64
+    R = returns.detach().to("cpu", torch.float64).numpy()
+    _, g = np.unique(groups.detach().cpu().numpy(), return_inverse=True)
+    G = int(g.max()) + 1
+    n = np.bincount(g, minlength=G).astype(np.float64)
+    top = np.full(G, -np.inf)
+    np.maximum.at(top, g, R)
+    z = R - top[g]  # <= 0, 0 at each group's best
+    share = n[g] / N  # each sample's group share n_g / N
+
+    def weights(eta: float) -> tuple[np.ndarray, float, np.ndarray]:
+        """-> weights (N,), KL, log mean_g exp(z / eta) (G,) at eta > 0."""
+        e = np.exp(z / eta)  # the group's best has e = 1: no overflow, no empty group
+        total = np.bincount(g, weights=e, minlength=G)
+        within = e / total[g]
+        w = share * within
+        pos = w > 0
+        kl = float(np.sum(w[pos] * np.log(N * w[pos])))
+        return w, max(kl, 0.0), np.log(total / n)
+
+    def result(w, eta, theta, msg):
+        w = w / w.sum()
+        pos = w > 0
+        kl = float(np.sum(w[pos] * np.log(N * w[pos])))  # sum_i w_i log(w_i / (1 / N))
+        return DualResult(
+            weights=torch.as_tensor(w, dtype=w_dtype, device=returns.device),
+            eta=float(eta),
+            theta=torch.as_tensor(theta, dtype=torch.float64),
+            kl=max(kl, 0.0),
+            success=True,
+            message=msg,
+        )
+
+    best = z == 0.0
+    ties = np.bincount(g, weights=best.astype(np.float64), minlength=G)
+    if bool((ties == n).all()):
+        return result(share / n[g], math.inf, top, "every group's returns equal: uniform weights")
+    kl_max = float(np.sum(n / N * np.log(n / ties)))  # the eta -> 0 limit: each group's best
+    if kl_max <= eps:
+        w = np.where(best, share / ties[g], 0.0)
+        msg = f"KL bound inactive: KL {kl_max:.6g} <= epsilon={eps:.6g} at eta -> 0"
+        return result(w, 0.0, top, msg)
+    scale = float(np.std(z))
+    lo = hi = math.log(scale)
+    while weights(math.exp(lo))[1] <= eps:  # KL is non-increasing in eta
+        lo -= _DECADE
+    while weights(math.exp(hi))[1] > eps:
+        hi += _DECADE
+    root = brentq(
+        lambda x: weights(math.exp(x))[1] - eps, lo, hi, xtol=1e-12, rtol=1e-12, maxiter=200
+    )
+    eta = math.exp(root)
+    w, kl, log_mean = weights(eta)
+    return result(w, eta, top + eta * log_mean, f"KL bound active; KL={kl:.6g}, epsilon={eps:.6g}")
+
+
 # ---------------------------------------------------------------------------- update
+PER_CONTEXT = "per_context"
+"""The value-function kind of `ContextualREPS` that is free at each context."""
+
+
+def context_groups(contexts: Tensor) -> Tensor:
+    """``(N,)`` group index of each row of ``contexts (N, C)``, equal rows sharing one.
+
+    Raises:
+        ConfigError: no context occurs twice (a per-context value would not learn: each
+            sample would weigh 1 / N whatever its return).
+    """
+    _, groups = torch.unique(contexts, dim=0, return_inverse=True)
+    if int(groups.max()) + 1 == contexts.shape[0] and contexts.shape[0] > 1:
+        raise ConfigError(
+            f"features={PER_CONTEXT!r}: each of the {contexts.shape[0]} contexts occurs once; a "
+            "value free at each context needs several omegas per context "
+            "(algorithm.source.omegas_per_context >= 2)"
+        )
+    return groups
+
+
 class ContextualREPS:
     """One contextual REPS policy update: solve the dual, then weighted ML (eqs. 5, 6).
 
     Args:
         epsilon: KL bound (> 0).
-        features: a `ContextFeatures` kind (``"linear"``, ``"quadratic"``, ``"none"``) or an
-            instance.
+        features: the value function's features: a `ContextFeatures` kind (``"linear"``,
+            ``"quadratic"``, ``"none"``) or an instance, or ``"per_context"``: V free at each
+            context (`solve_dual_per_context`), for samples that draw several omegas per
+            context (``omegas_per_context`` of `gpreps.sources.ModelRollouts`). ``"rbf"``:
+            Gaussian bumps on a grid over the sampled contexts (`ContextFeatures`).
         min_variance: absolute eigenvalue floor of the fitted Sigma (see
             `LinearGaussianPolicy.fit`).
         ridge: relative ridge on the context gain A in the fit.
@@ -332,6 +457,7 @@ class ContextualREPS:
         max_entropy_loss: entropy loss bound per update in nats (``covariance="entropy"``).
         policy_features: the features of the policy's mean a + A phi(s), ``"linear"`` (the
             paper's) or ``"quadratic"``; `init_policy` extends a linear initial policy.
+        rbf_centres: grid points per context dimension of ``features="rbf"``.
     """
 
     def __init__(
@@ -343,6 +469,7 @@ class ContextualREPS:
         covariance: str = "entropy",
         max_entropy_loss: float = 1.0,
         policy_features: str = "linear",
+        rbf_centres: int = 5,
     ) -> None:
         self.epsilon = _check_epsilon(epsilon)
         if policy_features not in POLICY_FEATURES:
@@ -350,9 +477,20 @@ class ContextualREPS:
                 f"policy_features={policy_features!r} is unknown; allowed: {list(POLICY_FEATURES)}"
             )
         self.policy_features = policy_features
-        self.features = (
-            features if isinstance(features, ContextFeatures) else ContextFeatures(features)
-        )
+        self.per_context = isinstance(features, str) and features == PER_CONTEXT
+        if self.per_context:
+            self.features = None
+        else:
+            if isinstance(features, str) and features not in ContextFeatures.KINDS:
+                raise ConfigError(
+                    f"features={features!r} is unknown; allowed: "
+                    f"{[*ContextFeatures.KINDS, PER_CONTEXT]}"
+                )
+            self.features = (
+                features
+                if isinstance(features, ContextFeatures)
+                else ContextFeatures(features, centres=rbf_centres)
+            )
         if not (min_variance >= 0):
             raise ConfigError(f"min_variance={min_variance!r} is out of range: it must be >= 0")
         if not (ridge >= 0):
@@ -393,7 +531,10 @@ class ContextualREPS:
         """
         check_samples(contexts, omegas, returns, policy.context_dim, policy.omega_dim, "returns")
         t0 = time.perf_counter()
-        res = solve_dual(returns, self.features(contexts), self.epsilon)
+        if self.per_context:
+            res = solve_dual_per_context(returns, context_groups(contexts), self.epsilon)
+        else:
+            res = solve_dual(returns, self.features(contexts), self.epsilon)
         t1 = time.perf_counter()
         w = res.weights.to(torch.float64)
         ess = float(1.0 / (w**2).sum()) if bool(torch.isfinite(w).all()) else math.nan

@@ -90,21 +90,34 @@ class ContextFeatures:
     the policy mean a + A phi(s).
 
     Kinds: ``"linear"`` phi = s (F = C); ``"quadratic"`` phi = [s, s_i s_j for i <= j]
-    (F = C + C (C + 1) / 2); ``"none"`` (F = 0, no context constraint).
-    Call on contexts (B..., C) -> (B..., F).
+    (F = C + C (C + 1) / 2); ``"none"`` (F = 0, no context constraint); ``"rbf"`` (a value
+    function only): Gaussian bumps exp(-|u - c|^2 / 2) on a grid of ``centres`` points per
+    dimension (F = centres^C), u the context scaled so that the grid spans the batch's own range
+    with unit spacing. Where the returns fall steeply towards one region of the contexts, a
+    quadratic V cannot follow and that region's samples lose their weight (its policy mean is
+    then what the fit to the other contexts extrapolates); a sum of bumps follows the drop and
+    the region keeps about its share. Call on contexts (B..., C) -> (B..., F).
     """
 
-    KINDS = ("linear", "quadratic", "none")
+    KINDS = ("linear", "quadratic", "none", "rbf")
 
-    def __init__(self, kind: str = "linear") -> None:
+    def __init__(self, kind: str = "linear", centres: int = 5) -> None:
         if kind not in self.KINDS:
             raise ConfigError(f"features={kind!r} is unknown; allowed kinds: {list(self.KINDS)}")
+        if isinstance(centres, bool) or not isinstance(centres, int) or centres < 2:
+            raise ConfigError(f"rbf centres={centres!r} must be an integer >= 2 (per dimension)")
         self.kind = kind
+        self.centres = centres
 
     def num_features(self, context_dim: int) -> int:
         """F for contexts of dimension C."""
         C = int(context_dim)
-        return {"linear": C, "quadratic": C + C * (C + 1) // 2, "none": 0}[self.kind]
+        return {
+            "linear": C,
+            "quadratic": C + C * (C + 1) // 2,
+            "none": 0,
+            "rbf": self.centres**C,
+        }[self.kind]
 
     def __call__(self, contexts: Tensor) -> Tensor:
         """contexts: (B..., C) -> features (B..., F)."""
@@ -115,6 +128,14 @@ class ContextFeatures:
         if self.kind == "linear":
             return contexts.clone()
         C = contexts.shape[-1]
+        if self.kind == "rbf":
+            flat = contexts.reshape(-1, C)
+            lo, hi = flat.min(0).values, flat.max(0).values
+            span = torch.where(hi > lo, hi - lo, torch.ones_like(hi))
+            u = (contexts - lo) / span * (self.centres - 1)  # grid points at 0, 1, ..., n - 1
+            grid = torch.arange(self.centres, dtype=contexts.dtype, device=contexts.device)
+            axes = torch.cartesian_prod(*[grid] * C).reshape(-1, C)  # (F, C)
+            return torch.exp(-0.5 * ((u[..., None, :] - axes) ** 2).sum(-1))
         i, j = torch.triu_indices(C, C, device=contexts.device)
         return torch.cat([contexts, contexts[..., i] * contexts[..., j]], dim=-1)
 

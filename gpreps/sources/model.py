@@ -72,6 +72,17 @@ def standardised_error(
     return float((diff[:, keep] / scale[keep]).pow(2).mean().sqrt())
 
 
+def _check_per_context(M: int, per_context) -> int:
+    """``algorithm.source.omegas_per_context`` K: an int >= 1 that divides M."""
+    check_positive("algorithm.source.omegas_per_context", per_context)
+    if isinstance(per_context, bool) or int(per_context) != per_context or M % int(per_context):
+        raise ConfigError(
+            f"algorithm.source.omegas_per_context={per_context!r} must be an integer that "
+            f"divides algorithm.source.num_samples (M)={M}"
+        )
+    return int(per_context)
+
+
 def _sync(device: torch.device) -> None:
     """Wait for the device's queued work (timings on a GPU)."""
     if device.type == "cuda":
@@ -123,9 +134,14 @@ def _finite_mean(x: torch.Tensor) -> torch.Tensor:
     return torch.where(n > 0, mean, torch.full_like(mean, float("nan")))
 
 
-def _policy_samples(context_model, M: int, policy, generator) -> tuple[torch.Tensor, torch.Tensor]:
-    """``(contexts (M, C), omegas (M, W))``: s_j ~ mu-hat, omega_j ~ pi(omega | s_j)."""
-    contexts = context_model.sample(M, generator)
+def _policy_samples(
+    context_model, M: int, policy, generator, per_context: int = 1
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(contexts (M, C), omegas (M, W))``: s_j ~ mu-hat, omega_j ~ pi(omega | s_j); with
+    ``per_context`` K > 1, M / K contexts, each repeated K times (K omegas per context)."""
+    contexts = context_model.sample(M // per_context, generator)
+    if per_context > 1:
+        contexts = contexts.repeat_interleave(per_context, 0)
     with torch.no_grad():
         return contexts, policy.sample(contexts, generator).to(torch.float64)
 
@@ -178,6 +194,9 @@ class ModelRollouts(SampleSource):
         context_model: mu-hat (``TaskContexts`` by default).
         dtype: roll-out precision (models are fitted in float64 and cast once).
         device: where the roll-out runs (``cuda`` where a GPU exists).
+        omegas_per_context: K; the M samples are M / K contexts with K omegas each (1: every
+            sample its own context, the paper's). K > 1 serves the learner's per-context value
+            (``features: per_context``, `gpreps.learners.reps.solve_dual_per_context`).
     """
 
     def __init__(
@@ -188,11 +207,13 @@ class ModelRollouts(SampleSource):
         context_model=None,
         dtype: str = "float32",
         device: str = "cpu",
+        omegas_per_context: int = 1,
     ) -> None:
         check_positive("algorithm.source.num_samples (M)", num_samples)
         check_positive("algorithm.source.num_trajectories (L)", num_trajectories)
         self.graph = graph
         self.M, self.L = int(num_samples), int(num_trajectories)
+        self.omegas_per_context = _check_per_context(self.M, omegas_per_context)
         self.context_model = context_model if context_model is not None else TaskContexts()
         self.dtype = _dtype(dtype)
         self.device = torch.device(device)
@@ -296,7 +317,9 @@ class ModelRollouts(SampleSource):
 
     def resample(self, policy, task, generator) -> SampleSet:
         """M new samples of ``policy`` scored through the graph as last fitted."""
-        contexts, omegas = _policy_samples(self.context_model, self.M, policy, generator)
+        contexts, omegas = _policy_samples(
+            self.context_model, self.M, policy, generator, self.omegas_per_context
+        )
         with torch.no_grad():
             returns, dropped = self.expected_returns(task, contexts, omegas, generator)
         info = {"samples": float(self.M), "dropped_trajectories": float(dropped), **self.seconds}
@@ -332,6 +355,7 @@ class GPDirect(SampleSource):
             of :class:`gpreps.models.gp.SparseGP` options, or None (its defaults), as for
             :class:`gpreps.models.graph.GPNode`. Checked at construction (ConfigError).
         context_model: mu-hat (``TaskContexts`` by default).
+        omegas_per_context: K omegas on each of M / K contexts, as for `ModelRollouts`.
     """
 
     def __init__(
@@ -339,11 +363,13 @@ class GPDirect(SampleSource):
         num_samples: int = 500,
         gp: Callable[..., Any] | Mapping | None = None,
         context_model=None,
+        omegas_per_context: int = 1,
     ) -> None:
         from gpreps.models.gp import gp_factory
 
         check_positive("algorithm.source.num_samples (M)", num_samples)
         self.M = int(num_samples)
+        self.omegas_per_context = _check_per_context(self.M, omegas_per_context)
         self.gp_factory = gp_factory(gp, "reward")  # builds one GP: bad options fail now
         self.context_model = context_model if context_model is not None else TaskContexts()
         self._gp = None  # the last fit, and the episode indices it saw
@@ -381,7 +407,9 @@ class GPDirect(SampleSource):
 
     def resample(self, policy, task, generator) -> SampleSet:
         """M new samples of ``policy`` scored by the reward GP as last fitted."""
-        contexts, omegas = _policy_samples(self.context_model, self.M, policy, generator)
+        contexts, omegas = _policy_samples(
+            self.context_model, self.M, policy, generator, self.omegas_per_context
+        )
         with torch.no_grad():
             mean, _ = self._gp.predict(torch.cat([contexts, omegas], -1))
         return SampleSet(contexts, omegas, self.returns(mean), info={"samples": float(self.M)})

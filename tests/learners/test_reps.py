@@ -215,7 +215,9 @@ def test_bad_shapes_and_values():
 
 
 # ---------------------------------------------------------------------------- features
-@pytest.mark.parametrize(("kind", "F"), [("linear", 3), ("quadratic", 9), ("none", 0)])
+@pytest.mark.parametrize(
+    ("kind", "F"), [("linear", 3), ("quadratic", 9), ("none", 0), ("rbf", 125)]
+)
 def test_feature_shapes(kind, F):
     feats = ContextFeatures(kind)
     s = torch.randn(4, 5, 3, dtype=DT)
@@ -228,6 +230,42 @@ def test_quadratic_feature_values():
     s = torch.tensor([[2.0, 3.0]], dtype=DT)
     expected = torch.tensor([[2.0, 3.0, 4.0, 6.0, 9.0]], dtype=DT)
     torch.testing.assert_close(ContextFeatures("quadratic")(s), expected)
+
+
+def test_rbf_feature_values():
+    """Bumps exp(-d^2 / 2) on a grid spanning the batch with unit spacing: the batch's corner
+    is a grid point (feature 1 there), its neighbour one spacing away (exp(-1 / 2))."""
+    s = torch.tensor([[5.0, 0.0], [15.0, 4.0], [7.5, 1.0]], dtype=DT)
+    phi = ContextFeatures("rbf", centres=5)(s)  # x grid 5, 7.5, ..., 15; y grid 0, 1, ..., 4
+    assert phi.shape == (3, 25)
+    assert float(phi[0, 0]) == 1.0 and float(phi[1, 24]) == 1.0
+    assert float(phi[0, 1]) == pytest.approx(math.exp(-0.5))  # centre (5, 1): one step in y
+    assert float(phi[2, 6]) == pytest.approx(1.0)  # (7.5, 1) is centre (1, 1)
+    assert float(phi[2, 0]) == pytest.approx(math.exp(-1.0))  # two unit steps away
+    # a batch with no spread along a dimension keeps finite features
+    assert torch.isfinite(ContextFeatures("rbf")(torch.ones(4, 2, dtype=DT))).all()
+    with pytest.raises(ConfigError, match="centres"):
+        ContextFeatures("rbf", centres=1)
+    with pytest.raises(ConfigError, match="rbf"):
+        LinearGaussianPolicy.isotropic(torch.zeros(2), 1.0, context_dim=1).with_features("rbf")
+
+
+def test_rbf_value_keeps_weight_on_a_corner_a_quadratic_value_starves():
+    """Returns that fall steeply towards one corner of the contexts, by an amount that varies
+    with omega (log-normal here; a throw the model says passes a limit by more or less): a
+    quadratic V cannot follow the drop and the corner loses its weight, a sum of bumps keeps
+    about its share (0.45 - 1.04 of it over seeds 0 - 2 and drops of 1e2 - 1e4)."""
+    g = torch.Generator().manual_seed(0)
+    s = torch.rand(2000, 2, generator=g, dtype=DT)
+    corner = (s > 0.8).all(-1)
+    steep = ((s - 0.6).clamp_min(0) / 0.4).prod(-1)
+    noise = torch.randn(2, 2000, generator=g, dtype=DT)
+    R = noise[0] - 1e3 * steep * noise[1].exp()
+    share = float(corner.double().mean())
+    quad = solve_dual(R, ContextFeatures("quadratic")(s), 1.0).weights[corner].sum()
+    rbf = solve_dual(R, ContextFeatures("rbf")(s), 1.0).weights[corner].sum()
+    assert float(quad) < 0.01 * share
+    assert float(rbf) > 0.5 * share
 
 
 def test_unknown_feature_kind():
@@ -456,3 +494,88 @@ def test_quadratic_policy_features_learn_a_quadratic_optimum_a_linear_policy_can
     assert lin > 0.2, lin
     with pytest.raises(ConfigError, match="policy_features='cubic'"):
         ContextualREPS(policy_features="cubic")
+
+
+# ---------------------------------------------------------------------------- per-context value
+def grouped_problem(sizes, seed, far_below=0):
+    """Returns (N,) and group indices (N,) for groups of ``sizes``; the first ``far_below``
+    groups' returns 1e6 lower than the rest (a context the model says is hopeless)."""
+    rng = np.random.default_rng(seed)
+    groups = np.repeat(np.arange(len(sizes)), sizes)
+    R = 3.0 * rng.normal(size=len(groups)) + rng.normal(size=len(sizes))[groups]
+    R[groups < far_below] -= 1e6
+    return torch.tensor(R, dtype=DT), torch.tensor(groups)
+
+
+@pytest.mark.parametrize(("sizes", "eps", "seed"), [([5] * 8, 1.0, 0), ([2, 7, 3, 9, 4], 0.3, 1)])
+def test_per_context_dual_is_the_dual_with_an_indicator_feature_per_context(sizes, eps, seed):
+    R, groups = grouped_problem(sizes, seed, far_below=1)
+    res = reps_module.solve_dual_per_context(R, groups, eps)
+    onehot = torch.nn.functional.one_hot(groups).to(DT)
+    ref = solve_dual(R, onehot, eps)  # the general solver, tested against L-BFGS above
+    assert res.success and ref.success
+    torch.testing.assert_close(res.weights, ref.weights, atol=1e-9, rtol=0)
+    assert res.eta == pytest.approx(ref.eta, rel=1e-6)
+    assert res.kl == pytest.approx(eps, rel=1e-6)
+    # V(s) is theta up to a constant: the differences between groups agree
+    d, d_ref = res.theta - res.theta[0], ref.theta - ref.theta[0]
+    torch.testing.assert_close(d, d_ref, atol=1e-6 * float(R.abs().max()), rtol=0)
+    n = torch.bincount(groups).to(DT)
+    torch.testing.assert_close(torch.bincount(groups, weights=res.weights), n / n.sum())
+
+
+def test_per_context_value_keeps_a_hopeless_context_weighted_where_a_linear_one_does_not():
+    R, groups = grouped_problem([5] * 20, 2, far_below=1)
+    s = groups.to(DT)[:, None]  # the context: group 0 at the edge of [0, 19]
+    linear = solve_dual(R, s, 1.0).weights[groups == 0].sum()
+    per_context = reps_module.solve_dual_per_context(R, groups, 1.0).weights[groups == 0].sum()
+    assert float(linear) < 1e-6
+    assert float(per_context) == pytest.approx(1 / 20, rel=1e-9)
+
+
+def test_per_context_inactive_bound_and_equal_returns():
+    R = torch.tensor([1.0, 3.0, 3.0, -5.0, 0.0, 2.0], dtype=DT)
+    groups = torch.tensor([0, 0, 0, 1, 1, 1])
+    # epsilon above the eta -> 0 limit, 0.5 log(3 / 2) + 0.5 log 3: each group's best (ties split)
+    res = reps_module.solve_dual_per_context(R, groups, 2.0)
+    torch.testing.assert_close(res.weights, torch.tensor([0, 0.25, 0.25, 0, 0, 0.5], dtype=DT))
+    assert res.eta == 0.0 and "inactive" in res.message
+    assert res.kl == pytest.approx(0.5 * math.log(1.5) + 0.5 * math.log(3.0))
+    flat = reps_module.solve_dual_per_context(torch.tensor([1.0, 1.0, 4.0, 4.0]), groups[1:5], 1.0)
+    assert flat.eta == math.inf
+    torch.testing.assert_close(flat.weights, torch.full((4,), 0.25))
+
+
+def test_per_context_dual_bad_input():
+    R = torch.zeros(4, dtype=DT)
+    with pytest.raises(ShapeError, match="groups"):
+        reps_module.solve_dual_per_context(R, torch.zeros(3, dtype=torch.long), 1.0)
+    with pytest.raises(ShapeError, match="groups"):
+        reps_module.solve_dual_per_context(R, torch.zeros(4, dtype=DT), 1.0)
+    with pytest.raises(ValueError, match="returns"):
+        reps_module.solve_dual_per_context(
+            torch.tensor([0.0, math.nan, 1.0, 2.0]), torch.tensor([0, 0, 1, 1]), 1.0
+        )
+    with pytest.raises(ConfigError, match="epsilon"):
+        reps_module.solve_dual_per_context(R, torch.tensor([0, 0, 1, 1]), 0.0)
+
+
+def test_per_context_update_learns_and_refuses_distinct_contexts():
+    learner = ContextualREPS(epsilon=0.5, features="per_context")
+    policy = learner.init_policy(
+        LinearGaussianPolicy.isotropic(torch.zeros(2, dtype=DT), 1.0, context_dim=1)
+    )
+    g = torch.Generator().manual_seed(0)
+    before = expected_return(policy)
+    for _ in range(6):
+        s = (2 * torch.rand(60, 1, generator=g, dtype=DT) - 1).repeat_interleave(5, 0)
+        om = policy.sample(s, generator=g)
+        stats = learner.update(policy, s, om, toy_returns(s, om))
+        assert stats["dual_success"] == 1.0
+        assert stats["kl"] == pytest.approx(0.5, rel=1e-6)
+    assert expected_return(policy) > before + 3.0
+    s = torch.rand(20, 1, dtype=DT)
+    with pytest.raises(
+        ConfigError, match=r"each of the 20 contexts occurs once.*omegas_per_context"
+    ):
+        learner.update(policy, s, policy.sample(s), toy_returns(s, policy.sample(s)))

@@ -3,6 +3,7 @@
 import pytest
 import torch
 
+from gpreps.errors import ConfigError
 from gpreps.models.graph import ForwardModelGraph, GPNode, KnownNode
 from gpreps.sources import GaussianContexts, ModelRollouts
 from gpreps.tasks.cannon import CannonTask
@@ -95,8 +96,6 @@ def test_gaussian_context_model_matches_moments():
 def test_sample_scale_tempers_the_draws_around_the_mean():
     import pytest
 
-    from gpreps.errors import ConfigError
-
     g = torch.Generator().manual_seed(0)
     X = torch.rand(60, 2, generator=g, dtype=torch.float64)
     Y = torch.sin(3 * X) + 0.1 * torch.randn(60, 2, generator=g, dtype=torch.float64)
@@ -185,7 +184,6 @@ def test_reward_decomposition_learns_each_term_and_scores_minus_their_sum():
     """One GP per reward term on (s, omega): a task whose terms are known functions of omega
     is predicted back (the sum of the learned terms ~ the reward); a task without terms, or
     whose terms do not sum to its reward, is refused."""
-    from gpreps.errors import ConfigError
     from gpreps.sources import RewardDecomposition
     from gpreps.tasks.base import Task
 
@@ -211,3 +209,22 @@ def test_reward_decomposition_learns_each_term_and_scores_minus_their_sum():
 
     with pytest.raises(ConfigError, match="do not sum to minus its reward"):
         RewardDecomposition(num_samples=5).draw(eps, task.initial_policy(), Wrong(), None)
+
+
+def test_omegas_per_context_repeats_each_context():
+    task = CannonTask()
+    graph = ForwardModelGraph(
+        {
+            "release": GPNode(gp={"num_inducing": 10, "iterations": 20}),
+            "flight": GPNode(delta=True, max_points=200, gp={"num_inducing": 10, "iterations": 20}),
+        }
+    )
+    src = ModelRollouts(graph, num_samples=12, num_trajectories=2, omegas_per_context=4)
+    a = src.draw(episodes(task, n=8), task.initial_policy(), task, torch.Generator().manual_seed(3))
+    assert a.contexts.shape == (12, 2)
+    distinct, counts = torch.unique(a.contexts, dim=0, return_counts=True)
+    assert len(distinct) == 3 and bool((counts == 4).all())
+    assert len(torch.unique(a.omegas, dim=0)) == 12  # a fresh omega for each sample
+    for bad in (5, 0, 2.5, True):
+        with pytest.raises(ConfigError, match="omegas_per_context"):
+            ModelRollouts(graph, num_samples=12, omegas_per_context=bad)
