@@ -508,6 +508,13 @@ class ContextualREPS:
         """The policy to start from: ``initial`` with ``policy_features`` (the same mean)."""
         return initial.with_features(self.policy_features)
 
+    def dual(self, contexts: Tensor, returns: Tensor) -> DualResult:
+        """The REPS weights of samples at ``contexts (N, C)`` with ``returns (N,)`` under this
+        learner's value function (what `update` fits the policy to)."""
+        if self.per_context:
+            return solve_dual_per_context(returns, context_groups(contexts), self.epsilon)
+        return solve_dual(returns, self.features(contexts), self.epsilon)
+
     def update(
         self,
         policy: LinearGaussianPolicy,
@@ -531,10 +538,7 @@ class ContextualREPS:
         """
         check_samples(contexts, omegas, returns, policy.context_dim, policy.omega_dim, "returns")
         t0 = time.perf_counter()
-        if self.per_context:
-            res = solve_dual_per_context(returns, context_groups(contexts), self.epsilon)
-        else:
-            res = solve_dual(returns, self.features(contexts), self.epsilon)
+        res = self.dual(contexts, returns)
         t1 = time.perf_counter()
         w = res.weights.to(torch.float64)
         ess = float(1.0 / (w**2).sum()) if bool(torch.isfinite(w).all()) else math.nan

@@ -610,3 +610,15 @@ def test_the_accurate_models_experiment_is_its_override_list():
     graph = instantiate(run.model)
     assert graph["dynamics"].sample_scale == 0.0
     assert instantiate(run.task).release_model == "hand"
+
+
+def test_the_rbf_value_experiment_is_its_override_list():
+    """conf/experiment/throwing_rbf_value is throwing_accurate_models with the value function
+    of bumps, which its learner builds."""
+    run = compose_config(["experiment=throwing_rbf_value"])
+    listed = compose_config(
+        ["experiment=throwing_accurate_models", "algorithm.learner.features=rbf"]
+    )
+    assert run == listed
+    learner = instantiate(run.algorithm.learner)
+    assert learner.features.kind == "rbf" and learner.features.num_features(2) == 25
