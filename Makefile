@@ -36,9 +36,11 @@ $(STAMP): $(TORCH_STAMP) pyproject.toml constraints.txt
 	$(PIP) install --quiet -c constraints.txt -e ".[test]"
 	touch $(STAMP)
 
-# The main job: GPREPS on ball throwing (40 real episodes), a progress bar and a final accuracy line.
+# The main job: GPREPS on ball throwing (40 real episodes) with the settings measured best
+# (experiment=throwing_rbf_value; the paper's own: gpreps-train task=throwing), a progress bar
+# and a final accuracy line.
 run: install
-	$(VENV)/bin/gpreps-train task=throwing $(ARGS)
+	$(VENV)/bin/gpreps-train experiment=throwing_rbf_value $(ARGS)
 
 # The default suite on every core (pytest-xdist; an idle worker takes tests queued for a busy one;
 # PYTEST_WORKERS=0 runs it in this process alone, e.g. under a debugger); the slow tests one at

@@ -574,17 +574,21 @@ class ThrowingTask(ModelBasedTask):
 
     def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """``limit_violation``: sum_t of the journal's f_c (unweighted); ``limit_excess``: the
-        largest distance beyond a limit (rad or rad/s, :meth:`limit_excess`); ``cop_excess`` and
-        ``balance_excess``: the largest distance (m) outside the foot of the CoP and of the
-        ``balance`` measure; ``error_far`` and ``error_near``: the error (m) for targets at or
-        beyond ``far_region`` in both x and y (the paper's errors grow above [13, 3] m) and for
-        the rest (nan for the other region)."""
+        largest distance beyond a limit (rad or rad/s, :meth:`limit_excess`), ``angle_excess``
+        (rad) and ``speed_excess`` (rad/s) the same over the angles and over the speeds;
+        ``cop_excess`` and ``balance_excess``: the largest distance (m) outside the foot of the
+        CoP and of the ``balance`` measure; ``error_far`` and ``error_near``: the error (m) for
+        targets at or beyond ``far_region`` in both x and y (the paper's errors grow above [13,
+        3] m) and for the rest (nan for the other region)."""
         error = self.error(outcome, contexts)
         far = (contexts[..., 0] >= self.far_region[0]) & (contexts[..., 1] >= self.far_region[1])
         nan = torch.full_like(error, float("nan"))
+        beyond = self.limit_distance(outcome)  # (B..., T, 8): the angles, then the speeds
         return {
             "limit_violation": self.limit_violation(outcome).sum(-1),
             "limit_excess": self.limit_excess(outcome),
+            "angle_excess": beyond[..., :4].amax((-1, -2)),
+            "speed_excess": beyond[..., 4:].amax((-1, -2)),
             "cop_excess": self.cop_excess(outcome).amax(-1),
             "balance_excess": self.balance_excess(outcome).amax(-1),
             "error_far": torch.where(far.to(error.device), error, nan),

@@ -141,6 +141,10 @@ def test_limit_violation_by_hand():
     expected[1] += 1.0
     torch.testing.assert_close(task.limit_violation(out), expected)
     assert math.isclose(float(task.limit_excess(out)), 1.0, rel_tol=1e-12)  # the hip's speed
+    ctx = torch.tensor([10.0, 2.0], dtype=torch.float64)
+    met = task.metrics({**out, "ball": torch.zeros(3, 4, dtype=torch.float64)}, ctx)
+    assert math.isclose(float(met["angle_excess"]), 0.4, rel_tol=1e-12)  # the shoulder's
+    assert math.isclose(float(met["speed_excess"]), 1.0, rel_tol=1e-12)
     assert float(task.limit_violation({"q": q * 0, "qd": qd * 0}).sum()) == 0.0
     with pytest.raises(ConfigError, match="q_lower"):
         ThrowingTask(q_lower=(0.1, -0.1, -2.0, -4.0))  # upright start outside its limits
