@@ -26,7 +26,7 @@ penalty: joint_limits            # f_c (journal) | com | capture_point | cop (ba
 error_weight: 100.0              # c1 (journal)
 penalty_weight: 1000.0           # c2 (journal); with a balance penalty, 10000 is the earlier calibration
 torque_cost: 1.0e-8              # c3 (journal), torques in N m
-penalty_margin: [0.0, 0.0]       # (rad, rad/s) f_c's limits shrunk by these in the reward (ours; the limits flag keeps the limits below)
+penalty_margin: [0.0, 0.0]       # (rad, rad/s), or 8 values (each angle, then each speed): f_c's limits shrunk by these in the reward (ours; the limits flag keeps the limits below)
 balance_weight: 0.0              # (ours) > 0: + this x sum_t (balance measure outside the foot, m)^2 in the cost
 # Joint limits of f_c (rad; q = 0 upright, + rotates a link backwards, away from the target).
 # The journal's values are not legible; these are human sagittal ranges of motion (American

@@ -31,10 +31,11 @@ in N m). The penalty f_c is chosen by ``penalty``:
   the CoP counts as ``liftoff_cop`` m beyond the toe): the strictest, a flat foot that must not
   tip.
 
-Two options beyond the journal, both off by default: ``penalty_margin`` (rad, rad/s) shrinks the
-limits f_c charges by that much (the reward charges a throw that comes within the margin of a
-limit; the ``limits`` flag and ``limit_excess`` keep the limits themselves; with a balance
-``penalty``, which charges no joint limit, a margin is refused), and
+Two options beyond the journal, both off by default: ``penalty_margin`` (rad, rad/s; or 8
+values, each joint's angle then each joint's speed) shrinks the limits f_c charges by that much
+(the reward charges a throw that comes within the margin of a limit; the ``limits`` flag and
+``limit_excess`` keep the limits themselves; with a balance ``penalty``, which charges no joint
+limit, a margin is refused), and
 ``balance_weight`` > 0 adds a fourth cost, that weight x sum_t of the squared distance (m^2) of
 the ``balance`` measure outside the foot, to the joint-limit penalty.
 
@@ -239,11 +240,14 @@ class ThrowingTask(ModelBasedTask):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{key}={value!r} must be finite and >= 0")
         margin = [float(v) for v in penalty_margin]
-        if len(margin) != 2 or not all(math.isfinite(v) and v >= 0 for v in margin):
+        if len(margin) not in (2, 8) or not all(math.isfinite(v) and v >= 0 for v in margin):
             raise ConfigError(
                 f"penalty_margin={list(penalty_margin)!r} needs 2 finite values >= 0 (rad, rad/s)"
+                " or 8 (each joint's angle, then each joint's speed)"
             )
-        self.penalty_margin = torch.tensor([margin[0]] * 4 + [margin[1]] * 4, dtype=torch.float64)
+        if len(margin) == 2:
+            margin = [margin[0]] * 4 + [margin[1]] * 4
+        self.penalty_margin = torch.tensor(margin, dtype=torch.float64)
         if not bool((self.x_lower + self.penalty_margin <= 0).all()) or not bool(
             (self.x_upper - self.penalty_margin >= 0).all()
         ):

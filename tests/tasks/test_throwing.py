@@ -179,6 +179,12 @@ def test_penalty_margin_charges_near_a_limit_and_the_flag_keeps_the_limit():
         ThrowingTask(penalty_margin=(0.1, 0.0))  # past the knee's -0.09: the upright start
     with pytest.raises(ConfigError, match="penalty_margin"):
         ThrowingTask(penalty_margin=(0.01,))
+    per_entry = ThrowingTask(penalty_margin=(0.15, 0.05, 0.15, 0.15, 0.5, 0.5, 0.5, 1.0))
+    assert per_entry.penalty_margin.tolist() == [0.15, 0.05, 0.15, 0.15, 0.5, 0.5, 0.5, 1.0]
+    # the knee keeps its 0.05 rad; the hip's speed margin is 0.5, so 9.5 rad/s pays nothing
+    torch.testing.assert_close(per_entry.penalty_violation(out), torch.full((T,), 0.01**2).double())
+    with pytest.raises(ConfigError, match="upright start"):
+        ThrowingTask(penalty_margin=(0.15, 0.1, 0.15, 0.15, 0.5, 0.5, 0.5, 0.5))  # the knee's
     with pytest.raises(ConfigError, match="penalty='com' charges no joint limit"):
         ThrowingTask(penalty="com", penalty_margin=(0.05, 0.0))  # a margin it would ignore
     assert ThrowingTask(penalty="com").penalty == "com"  # no margin: a balance penalty is fine
