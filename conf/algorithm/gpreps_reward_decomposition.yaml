@@ -2,7 +2,7 @@
 learner:
   _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 1.0
-  features: linear         # phi(s) of the value function V(s) (eq. 4): linear | quadratic | per_context
+  features: linear         # phi(s) of the value function V(s) (eq. 4): linear | quadratic | rbf (bumps, rbf_centres: 5 per dim) | per_context
   policy_features: linear  # phi(s) of the policy mean a + A phi(s): linear (paper) | quadratic
   covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (docs/results/upper_level_learners.md)
   max_entropy_loss: 1.0    # nats per update (covariance: entropy)
