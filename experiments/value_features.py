@@ -24,7 +24,7 @@ import torch
 
 from gpreps.config import open_run
 from gpreps.learners.reps import ContextualREPS
-from gpreps.sources.model import episodes_training_data
+from gpreps.sources.model import check_omegas_per_context, episodes_training_data
 from gpreps.trainer import derive_generator
 
 
@@ -39,7 +39,9 @@ def replay(tr, features: str, updates: int, per_context: int, region) -> list[di
         max_entropy_loss=base.max_entropy_loss,
         policy_features=base.policy_features,
     )
-    source.omegas_per_context = per_context if features == "per_context" else 1
+    source.omegas_per_context = check_omegas_per_context(
+        source.M, per_context if features == "per_context" else 1
+    )
     policy = copy.deepcopy(tr.policy)
     gen = derive_generator(tr.seed, "update", tr.iteration + 1)
     grid = task.eval_contexts()
@@ -54,10 +56,10 @@ def replay(tr, features: str, updates: int, per_context: int, region) -> list[di
         stats = learner.update(policy, c, w, r)
         inside = (c >= far).all(-1)
         sd = old.Sigma.diagonal().sqrt()
-        moved = ((policy.mean(grid) - old.mean(grid)) / sd).norm(dim=-1)
+        mean = policy.mean(grid)
+        moved = ((mean - old.mean(grid)) / sd).norm(dim=-1)
         in_grid = (grid >= far).all(-1)
-        om = policy.mean(grid).to(torch.float64)
-        out = task.simulate(grid, om)
+        out = task.simulate(grid, mean.to(torch.float64))
         err = task.error(out, grid)
         flags = task.flags(out, grid)
         rows.append(

@@ -72,7 +72,7 @@ def standardised_error(
     return float((diff[:, keep] / scale[keep]).pow(2).mean().sqrt())
 
 
-def _check_per_context(M: int, per_context) -> int:
+def check_omegas_per_context(M: int, per_context) -> int:
     """``algorithm.source.omegas_per_context`` K: an int >= 1 that divides M."""
     check_positive("algorithm.source.omegas_per_context", per_context)
     if isinstance(per_context, bool) or int(per_context) != per_context or M % int(per_context):
@@ -213,7 +213,7 @@ class ModelRollouts(SampleSource):
         check_positive("algorithm.source.num_trajectories (L)", num_trajectories)
         self.graph = graph
         self.M, self.L = int(num_samples), int(num_trajectories)
-        self.omegas_per_context = _check_per_context(self.M, omegas_per_context)
+        self.omegas_per_context = check_omegas_per_context(self.M, omegas_per_context)
         self.context_model = context_model if context_model is not None else TaskContexts()
         self.dtype = _dtype(dtype)
         self.device = torch.device(device)
@@ -369,7 +369,7 @@ class GPDirect(SampleSource):
 
         check_positive("algorithm.source.num_samples (M)", num_samples)
         self.M = int(num_samples)
-        self.omegas_per_context = _check_per_context(self.M, omegas_per_context)
+        self.omegas_per_context = check_omegas_per_context(self.M, omegas_per_context)
         self.gp_factory = gp_factory(gp, "reward")  # builds one GP: bad options fail now
         self.context_model = context_model if context_model is not None else TaskContexts()
         self._gp = None  # the last fit, and the episode indices it saw

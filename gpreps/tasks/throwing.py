@@ -589,8 +589,8 @@ class ThrowingTask(ModelBasedTask):
         nan = torch.full_like(error, float("nan"))
         beyond = self.limit_distance(outcome)  # (B..., T, 8): the angles, then the speeds
         return {
-            "limit_violation": self.limit_violation(outcome).sum(-1),
-            "limit_excess": self.limit_excess(outcome),
+            "limit_violation": (beyond**2).sum(-1).sum(-1),  # limit_violation(outcome).sum(-1)
+            "limit_excess": beyond.amax((-1, -2)),  # limit_excess(outcome)
             "angle_excess": beyond[..., :4].amax((-1, -2)),
             "speed_excess": beyond[..., 4:].amax((-1, -2)),
             "cop_excess": self.cop_excess(outcome).amax(-1),

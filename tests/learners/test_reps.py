@@ -253,8 +253,9 @@ def test_rbf_feature_values():
 def test_rbf_value_keeps_weight_on_a_corner_a_quadratic_value_starves():
     """Returns that fall steeply towards one corner of the contexts, by an amount that varies
     with omega (log-normal here; a throw the model says passes a limit by more or less): a
-    quadratic V cannot follow the drop and the corner loses its weight, a sum of bumps keeps
-    about its share (0.45 - 1.04 of it over seeds 0 - 2 and drops of 1e2 - 1e4)."""
+    quadratic V cannot follow the drop and the corner loses its weight (below 1e-12 of its
+    share over seeds 0 - 5 of this construction), a sum of bumps keeps about its share (0.54 -
+    1.62 of it over the same seeds; 0.94 on seed 0, the one tested)."""
     g = torch.Generator().manual_seed(0)
     s = torch.rand(2000, 2, generator=g, dtype=DT)
     corner = (s > 0.8).all(-1)
