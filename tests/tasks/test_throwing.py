@@ -4,6 +4,7 @@ import pytest
 import torch
 from hydra.utils import instantiate
 
+from gpreps.data import EpisodeStore
 from gpreps.errors import ConfigError, ShapeError
 from gpreps.tasks.throwing import ThrowingTask, landing_x
 from gpreps.testing import check_task
@@ -408,10 +409,22 @@ def test_model_bias_diagnostic_on_a_tiny_gpreps_run(tmp_path, capsys):
     OmegaConf.save(cfg, run / ".hydra" / "config.yaml")
     before = sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*"))
     mod = experiment("throwing_model_bias")
-    mod.main([str(run), "--trajectories", "2", "--set", "model.nodes.dynamics.gp.num_inducing=6"])
+    small = "model.nodes.dynamics.gp.num_inducing=6"
+    args = ["--trajectories", "2", "--samples", "3", "--set", small]
+    mod.main([str(run), *args])
     out = capsys.readouterr().out
     assert "4 episodes" in out and "simulator: reward" in out
     assert out.count("model (dynamics sample_scale") == 2
+    corner = torch.tensor([13.0, 3.0])
+    far = sum(bool((e.context >= corner).all()) for e in EpisodeStore(run / "episodes").episodes)
+    assert f"far (2 targets, {far} real throws)" in out
+    assert f"rest (23 targets, {4 - far} real throws)" in out
+    # the within-target rank correlation is Spearman's
+    import scipy.stats
+
+    a, b = torch.randn(2, 7, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    rho = torch.corrcoef(torch.stack([mod._ranks(a), mod._ranks(b)]))[0, 1]
+    assert float(rho) == pytest.approx(scipy.stats.spearmanr(a, b).statistic)
     assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
 
 
