@@ -37,10 +37,10 @@ $(STAMP): $(TORCH_STAMP) pyproject.toml constraints.txt
 	touch $(STAMP)
 
 # The main job: GPREPS on ball throwing (40 real episodes) with the settings measured best
-# (experiment=throwing_rbf_value; the paper's own: gpreps-train task=throwing), a progress bar
+# (experiment=throwing_more_pseudo_inputs; the paper's own: gpreps-train task=throwing), a progress bar
 # and a final accuracy line.
 run: install
-	$(VENV)/bin/gpreps-train experiment=throwing_rbf_value $(ARGS)
+	$(VENV)/bin/gpreps-train experiment=throwing_more_pseudo_inputs $(ARGS)
 
 # The default suite on every core (pytest-xdist; an idle worker takes tests queued for a busy one;
 # PYTEST_WORKERS=0 runs it in this process alone, e.g. under a debugger); the slow tests one at

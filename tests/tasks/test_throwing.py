@@ -645,3 +645,15 @@ def test_the_rbf_value_experiment_is_its_override_list():
     assert run == listed
     learner = instantiate(run.algorithm.learner)
     assert learner.features.kind == "rbf" and learner.features.num_features(2) == 25
+
+
+def test_the_more_pseudo_inputs_experiment_is_its_override_list():
+    """conf/experiment/throwing_more_pseudo_inputs is throwing_rbf_value with a 500-pseudo-input
+    dynamics GP, which its graph builds."""
+    run = compose_config(["experiment=throwing_more_pseudo_inputs"])
+    listed = compose_config(
+        ["experiment=throwing_rbf_value", "model.nodes.dynamics.gp.num_inducing=500"]
+    )
+    assert run == listed
+    graph = instantiate(run.model)
+    assert graph["dynamics"].gp_factory(name="dynamics").num_inducing == 500
