@@ -631,6 +631,7 @@ def test_hockey_experiments_compose(experiment, task_name, algorithms, max_episo
         ("hockey_box_quadratic", {"strike_inputs": "omega", "context_shape": "box"}),
         ("hockey_box_model_updates", {"strike_inputs": "omega", "context_shape": "box"}),
         ("hockey_box_rbf_value", {"strike_inputs": "omega", "context_shape": "box"}),
+        ("hockey_box_five_updates", {"strike_inputs": "omega", "context_shape": "box"}),
     ],
 )
 def test_the_beyond_the_paper_hockey_experiments_compose(experiment, task_options):
@@ -642,12 +643,13 @@ def test_the_beyond_the_paper_hockey_experiments_compose(experiment, task_option
     for key, value in task_options.items():
         assert run.task[key] == value, key
     updates = 3 if experiment.endswith(("_model_updates", "_rbf_value")) else 1
+    updates = 5 if experiment.endswith("_five_updates") else updates
     assert run.algorithm.model_updates == updates
-    if updates > 1:
-        assert run.algorithm.learner.max_entropy_loss == pytest.approx(0.333)
+    if updates > 1:  # a nat of entropy per real episode, shared by its updates
+        assert run.algorithm.learner.max_entropy_loss == pytest.approx(1 / updates, abs=1e-3)
     value = "rbf" if experiment.endswith("_rbf_value") else "linear"
     assert run.algorithm.learner.features == value
-    if experiment.endswith(("_quadratic", "_model_updates", "_rbf_value")):
+    if experiment.endswith(("_quadratic", "_model_updates", "_rbf_value", "_five_updates")):
         assert run.algorithm.learner.policy_features == "quadratic"
         source = run.algorithm.source
         assert (source.num_samples, source.num_trajectories) == (2000, 5)
