@@ -635,25 +635,24 @@ def test_the_accurate_models_experiment_is_its_override_list():
     assert instantiate(run.task).release_model == "hand"
 
 
-def test_the_rbf_value_experiment_is_its_override_list():
-    """conf/experiment/throwing_rbf_value is throwing_accurate_models with the value function
-    of bumps, which its learner builds."""
-    run = compose_config(["experiment=throwing_rbf_value"])
-    listed = compose_config(
-        ["experiment=throwing_accurate_models", "algorithm.learner.features=rbf"]
-    )
-    assert run == listed
+@pytest.mark.parametrize(
+    "experiment, base, override",
+    [
+        ("throwing_rbf_value", "throwing_accurate_models", "algorithm.learner.features=rbf"),
+        (
+            "throwing_more_pseudo_inputs",
+            "throwing_rbf_value",
+            "model.nodes.dynamics.gp.num_inducing=500",
+        ),
+    ],
+)
+def test_the_later_experiments_are_their_override_lists(experiment, base, override):
+    """conf/experiment/throwing_rbf_value is throwing_accurate_models with the value function of
+    bumps, throwing_more_pseudo_inputs that with a 500-pseudo-input dynamics GP; what each adds
+    is built (the learner's 25 bumps over the 2-D target, the GP's 500 pseudo inputs)."""
+    run = compose_config([f"experiment={experiment}"])
+    assert run == compose_config([f"experiment={base}", override])
     learner = instantiate(run.algorithm.learner)
     assert learner.features.kind == "rbf" and learner.features.num_features(2) == 25
-
-
-def test_the_more_pseudo_inputs_experiment_is_its_override_list():
-    """conf/experiment/throwing_more_pseudo_inputs is throwing_rbf_value with a 500-pseudo-input
-    dynamics GP, which its graph builds."""
-    run = compose_config(["experiment=throwing_more_pseudo_inputs"])
-    listed = compose_config(
-        ["experiment=throwing_rbf_value", "model.nodes.dynamics.gp.num_inducing=500"]
-    )
-    assert run == listed
-    graph = instantiate(run.model)
-    assert graph["dynamics"].gp_factory(name="dynamics").num_inducing == 500
+    gp = instantiate(run.model)["dynamics"].gp_factory(name="dynamics")
+    assert gp.num_inducing == (500 if experiment == "throwing_more_pseudo_inputs" else 300)
