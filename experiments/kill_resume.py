@@ -95,6 +95,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the kill times")
     p.add_argument("--max-growth", type=int, default=30, help="most new episodes before a kill")
     p.add_argument("--max-delay", type=float, default=0.3, help="most s after that")
+    p.add_argument(
+        "--max-overshoot",
+        type=int,
+        default=5,
+        help="the delay ends early once this many more episodes are stored (a fast machine "
+        "would otherwise finish the run within the delays)",
+    )
     a = p.parse_args(argv)
     rng = random.Random(a.seed)
     expected = a.episodes
@@ -114,14 +121,18 @@ def main(argv: list[str] | None = None) -> int:
         proc = subprocess.Popen(
             command(killed, overrides), env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
         )
-        # Kill at a random moment of real work, whatever the machine's load: once the run has
+        # Kill at a random moment of real work, whatever the machine's speed: once the run has
         # stored a random number of new episodes, after a further random delay (mid-write,
-        # mid-update or mid-checkpoint).
+        # mid-update or mid-checkpoint) that ends early where the run stores --max-overshoot
+        # more, so that each kill costs at most max_growth + max_overshoot episodes.
         grow, delay = rng.randint(1, a.max_growth), rng.uniform(0.0, a.max_delay)
         try:
             while proc.poll() is None and stored(killed) < before + grow:
                 time.sleep(0.005)
-            time.sleep(delay)
+            end = time.monotonic() + delay
+            cap = before + grow + a.max_overshoot
+            while proc.poll() is None and time.monotonic() < end and stored(killed) < cap:
+                time.sleep(0.002)
         except BaseException:
             proc.kill()
             raise
