@@ -105,14 +105,13 @@ def samples_by_region(task, policy, graph, episodes, n: int, L: int, g) -> None:
     x_pred = task.limit_excess(p).nanmean(-1).view(len(c), n)
     both = torch.stack([_ranks(r_true), _ranks(r_pred)], 1)  # (targets, 2, n)
     rho = torch.stack([torch.corrcoef(b)[0, 1] for b in both])
-    far = torch.tensor(task.far_region, dtype=c.dtype)
-    ctx = torch.stack([e.context for e in episodes])
+    far = task.in_far_region(c)
+    far_throws = task.in_far_region(torch.stack([e.context for e in episodes]))
     print(f"  {n} policy samples per grid target, predicted (mean of {L}) against simulated:")
-    for name, inside in (("far", (c >= far).all(-1)), ("rest", ~(c >= far).all(-1))):
-        real = int(((ctx >= far).all(-1) == (name == "far")).sum())
+    for name, inside, throws in (("far", far, far_throws), ("rest", ~far, ~far_throws)):
         print(
-            f"    {name} ({int(inside.sum())} targets, {real} real throws): return rank "
-            f"correlation {float(rho[inside].nanmedian()):.2f} (median over targets), largest "
+            f"    {name} ({int(inside.sum())} targets, {int(throws.sum())} real throws): return "
+            f"rank correlation {float(rho[inside].nanmedian()):.2f} (median over targets), largest "
             f"limit excess {float(x_pred[inside].median()):.3f} predicted, "
             f"{float(x_true[inside].median()):.3f} true (median over samples)"
         )

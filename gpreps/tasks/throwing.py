@@ -576,6 +576,10 @@ class ThrowingTask(ModelBasedTask):
         cop_fell = (self.cop_excess(outcome) > 0).any(-1)
         return {"limits": limits.to(dtype), "fell": fell.to(dtype), "cop_fell": cop_fell.to(dtype)}
 
+    def in_far_region(self, contexts: torch.Tensor) -> torch.Tensor:
+        """``(B...,)`` bool: the target is at or beyond ``far_region`` in both x and y."""
+        return (contexts[..., 0] >= self.far_region[0]) & (contexts[..., 1] >= self.far_region[1])
+
     def metrics(self, outcome: Outcome, contexts: torch.Tensor) -> dict[str, torch.Tensor]:
         """``limit_violation``: sum_t of the journal's f_c (unweighted); ``limit_excess``: the
         largest distance beyond a limit (rad or rad/s, :meth:`limit_excess`), ``angle_excess``
@@ -585,7 +589,7 @@ class ThrowingTask(ModelBasedTask):
         targets at or beyond ``far_region`` in both x and y (the paper's errors grow above [13,
         3] m) and for the rest (nan for the other region)."""
         error = self.error(outcome, contexts)
-        far = (contexts[..., 0] >= self.far_region[0]) & (contexts[..., 1] >= self.far_region[1])
+        far = self.in_far_region(contexts)
         nan = torch.full_like(error, float("nan"))
         beyond = self.limit_distance(outcome)  # (B..., T, 8): the angles, then the speeds
         return {
