@@ -59,6 +59,27 @@ def test_per_context_value_needs_several_omegas_per_context(tmp_path):
     assert not (tmp_path / "one").exists()  # refused before the store was opened
 
 
+@pytest.mark.parametrize(
+    "algorithm",
+    ["reps", "reps_extra_context", "gpreps", "gp_direct", "gpreps_reward_decomposition"],
+)
+def test_rbf_centres_is_a_plain_override(algorithm, tmp_path):
+    """Every REPS-family YAML carries rbf_centres (no `+` needed): 3 per dim on the cannon's
+    2-D contexts is 3 x 3 = 9 value features, the YAML's 5 is 25."""
+    base = [
+        "task=cannon",
+        f"algorithm={algorithm}",
+        "logger=none",
+        "algorithm.learner.features=rbf",
+    ]
+    five = build_trainer(compose_config(base), tmp_path / "five")
+    three = build_trainer(
+        compose_config([*base, "algorithm.learner.rbf_centres=3"]), tmp_path / "3"
+    )
+    assert five.learner.features.num_features(2) == 25
+    assert three.learner.features.num_features(2) == 9
+
+
 def test_unknown_group_option_is_named():
     with pytest.raises(MissingConfigException, match="nosuchtask"):
         compose_config(["task=nosuchtask"])

@@ -2,7 +2,8 @@
 learner:
   _target_: gpreps.learners.reps.ContextualREPS
   epsilon: 0.5
-  features: linear         # phi(s) of the value function V(s) (eq. 4): linear | quadratic | rbf (bumps, rbf_centres: 5 per dim)
+  features: linear         # phi(s) of the value function V(s) (eq. 4): linear | quadratic | rbf (bumps on a grid, rbf_centres per dim)
+  rbf_centres: 5           # grid points per context dimension of features: rbf (5 x 5 bumps on throwing)
   policy_features: linear  # phi(s) of the policy mean a + A phi(s): linear (paper) | quadratic
   covariance: entropy      # ml (textbook, the paper's) | old_mean (bolero) | entropy (docs/results/upper_level_learners.md)
   max_entropy_loss: 1.0    # nats per update (covariance: entropy)
