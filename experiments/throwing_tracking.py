@@ -1,0 +1,53 @@
+"""How a throwing run's policy mean tracks its DMP reference on the grid, target by target.
+
+    .venv/bin/python experiments/throwing_tracking.py RUN_DIR [--all]
+
+For each grid target at or beyond x = the task's ``far_region[0]`` (``--all``: every target) it
+prints the largest distance beyond a joint limit (rad or rad/s, the task's ``limit_excess``) of
+the DMP reference itself (exact from omega, no robot involved) and of the simulated throw, and
+per joint how many of the control steps saturate the torque. A throw whose reference stays
+inside the limits while the throw leaves them, with most steps saturated, is a collapse of the
+tracking: the torques cannot follow the reference, and the chain falls away from it. Nothing in
+RUN_DIR is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import torch
+
+from gpreps.config import open_run
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("run_dir")
+    ap.add_argument("--all", action="store_true", help="every grid target, not only the far x")
+    a = ap.parse_args(argv)
+    torch.set_num_threads(1)
+    tr = open_run(a.run_dir, [])  # the run's last checkpoint; nothing written
+    task = tr.task
+    c = task.eval_contexts()
+    omegas = tr.policy.mean(c).to(torch.float64)
+    q_des, qd_des, _ = task.desired(omegas)
+    reference = {"q": q_des, "qd": qd_des}
+    throw = task.simulate(c, omegas)
+    lim = task.torque_limit.to(throw["u"])
+    saturated = (throw["u"].abs() >= lim * (1 - 1e-6)).sum(-2)  # (E, 4) steps per joint
+    ref_excess, excess = task.limit_excess(reference), task.limit_excess(throw)
+    error = task.error(throw, c)
+    keep = torch.ones(len(c), dtype=torch.bool) if a.all else c[:, 0] >= task.far_region[0]
+    print(f"{a.run_dir}: the policy mean on {len(c)} grid targets, {task.steps} control steps")
+    print("target (m)     error (m)  reference excess  throw excess  saturated steps per joint")
+    for i in keep.nonzero()[:, 0].tolist():
+        target = ", ".join(f"{v:g}" for v in c[i].tolist())
+        sat = " ".join(f"{int(n):3d}" for n in saturated[i].tolist())
+        print(
+            f"({target:>9})  {float(error[i]):9.3f}  {float(ref_excess[i]):16.3f}  "
+            f"{float(excess[i]):12.3f}  {sat}"
+        )
+
+
+if __name__ == "__main__":
+    main()
