@@ -1,14 +1,16 @@
 """How a throwing run's policy mean tracks its DMP reference on the grid, target by target.
 
-    .venv/bin/python experiments/throwing_tracking.py RUN_DIR [--all]
+    .venv/bin/python experiments/throwing_tracking.py RUN_DIR [--all] [--set KEY=VALUE ...]
 
 For each grid target at or beyond x = the task's ``far_region[0]`` (``--all``: every target) it
 prints the largest distance beyond a joint limit (rad or rad/s, the task's ``limit_excess``) of
 the DMP reference itself (exact from omega, no robot involved) and of the simulated throw, and
 per joint how many of the control steps saturate the torque. A throw whose reference stays
 inside the limits while the throw leaves them, with most steps saturated, is a collapse of the
-tracking: the torques cannot follow the reference, and the chain falls away from it. Nothing in
-RUN_DIR is written.
+tracking: the torques cannot follow the reference, and the chain falls away from it.
+``--set KEY=VALUE`` changes the run's composed config first (a YAML value, e.g.
+``task.torque_limit=[...]``). Returns the rows printed, one dict per target. Nothing in RUN_DIR
+is written.
 """
 
 from __future__ import annotations
@@ -24,9 +26,10 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("run_dir")
     ap.add_argument("--all", action="store_true", help="every grid target, not only the far x")
+    ap.add_argument("--set", action="append", default=[], help="KEY=VALUE config override")
     a = ap.parse_args(argv)
     torch.set_num_threads(1)
-    tr = open_run(a.run_dir, [])  # the run's last checkpoint; nothing written
+    tr = open_run(a.run_dir, a.set)  # the run's last checkpoint; nothing written
     task = tr.task
     c = task.eval_contexts()
     omegas = tr.policy.mean(c).to(torch.float64)
@@ -40,6 +43,7 @@ def main(argv=None) -> None:
     keep = torch.ones(len(c), dtype=torch.bool) if a.all else c[:, 0] >= task.far_region[0]
     print(f"{a.run_dir}: the policy mean on {len(c)} grid targets, {task.steps} control steps")
     print("target (m)     error (m)  reference excess  throw excess  saturated steps per joint")
+    rows = []
     for i in keep.nonzero()[:, 0].tolist():
         target = ", ".join(f"{v:g}" for v in c[i].tolist())
         sat = " ".join(f"{int(n):3d}" for n in saturated[i].tolist())
@@ -47,6 +51,16 @@ def main(argv=None) -> None:
             f"({target:>9})  {float(error[i]):9.3f}  {float(ref_excess[i]):16.3f}  "
             f"{float(excess[i]):12.3f}  {sat}"
         )
+        rows.append(
+            {
+                "target": c[i].tolist(),
+                "error": float(error[i]),
+                "reference_excess": float(ref_excess[i]),
+                "excess": float(excess[i]),
+                "saturated": [int(n) for n in saturated[i].tolist()],
+            }
+        )
+    return rows
 
 
 if __name__ == "__main__":
