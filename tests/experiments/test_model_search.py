@@ -1,11 +1,8 @@
 """experiments/model_search.py: the cross-entropy method on omega through a run's learned models."""
 
 import pytest
-from omegaconf import OmegaConf
 
-from gpreps.config import build_trainer
-from tests.experiments import experiment
-from tests.helpers import compose_config
+from tests.experiments import experiment, snapshot, stopped_run
 
 
 def test_model_search_finds_a_better_throw_than_the_initial_policy(tmp_path, capsys):
@@ -14,23 +11,18 @@ def test_model_search_finds_a_better_throw_than_the_initial_policy(tmp_path, cap
     within the shots' spread get omegas that the models predict and the simulator confirms to be
     better (beyond it, at 8 m, what the models extrapolate varies with the draws);
     nothing in the run directory is written."""
-    cfg = compose_config(
+    run = stopped_run(
+        tmp_path / "run",
         [
             "task=cannon",
             "algorithm=gpreps",
-            "logger=none",
-            "trainer.progress=false",
             "trainer.max_episodes=12",
             "algorithm.initial_episodes=12",
             "task.angle_noise=0.0",
             "task.speed_noise=0.0",
-        ]
+        ],
     )
-    run = tmp_path / "run"
-    build_trainer(cfg, run).run()
-    (run / ".hydra").mkdir()
-    OmegaConf.save(cfg, run / ".hydra" / "config.yaml")
-    before = sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*"))
+    before = snapshot(run)
     rows = experiment("model_search").main(
         [str(run), "--contexts", "4.0,1.0", "6.0,1.0", "--population", "200", "--elites", "20"]
     )
@@ -41,6 +33,6 @@ def test_model_search_finds_a_better_throw_than_the_initial_policy(tmp_path, cap
         assert r["search_real"] < 0.75 * r["policy_real"]  # and it is better in the simulator
         assert r["moved"] > 0.5
     assert "context 4, 1: policy mean error" in capsys.readouterr().out
-    assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
+    assert snapshot(run) == before
     with pytest.raises(SystemExit, match="elites"):
         experiment("model_search").main([str(run), "--contexts", "7.0,1.0", "--elites", "0"])

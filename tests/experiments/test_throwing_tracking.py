@@ -1,29 +1,6 @@
 """experiments/throwing_tracking.py: reference and throw excess, saturated steps per target."""
 
-from omegaconf import OmegaConf
-
-from gpreps.config import build_trainer
-from tests.experiments import experiment
-from tests.helpers import compose_config
-
-
-def _run(tmp_path):
-    """A throwing run stopped after two random-exploration throws: the initial policy."""
-    cfg = compose_config(
-        [
-            "task=throwing",
-            "algorithm=gpreps",
-            "logger=none",
-            "trainer.progress=false",
-            "trainer.max_episodes=2",
-            "algorithm.initial_episodes=2",
-        ]
-    )
-    run = tmp_path / "run"
-    build_trainer(cfg, run).run()
-    (run / ".hydra").mkdir()
-    OmegaConf.save(cfg, run / ".hydra" / "config.yaml")
-    return run
+from tests.experiments import experiment, snapshot, stopped_run
 
 
 def test_tracking_counts_saturation_against_the_torque_limits(tmp_path, capsys):
@@ -32,8 +9,17 @@ def test_tracking_counts_saturation_against_the_torque_limits(tmp_path, capsys):
     limits no controller reaches (1e6 N m) no step saturates and the throw follows the
     reference inside the limits; with 1 N m (nearly) every step saturates on every joint, the chain
     falls and leaves the limits though its reference does not; nothing in the run is written."""
-    run = _run(tmp_path)
-    before = sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*"))
+    # stopped after two random-exploration throws: the initial policy
+    run = stopped_run(
+        tmp_path / "run",
+        [
+            "task=throwing",
+            "algorithm=gpreps",
+            "trainer.max_episodes=2",
+            "algorithm.initial_episodes=2",
+        ],
+    )
+    before = snapshot(run)
     script = experiment("throwing_tracking")
     far = script.main([str(run)])
     assert [r["target"][0] for r in far] == [15.0] * 5
@@ -47,4 +33,4 @@ def test_tracking_counts_saturation_against_the_torque_limits(tmp_path, capsys):
         assert min(r["saturated"]) >= 95  # of 100 (2 s at 50 Hz); a command crossing zero may not
         assert r["reference_excess"] == 0.0 and r["excess"] > 1.0
     assert "saturated steps per joint" in capsys.readouterr().out
-    assert sorted((p.relative_to(run), p.stat().st_mtime_ns) for p in run.rglob("*")) == before
+    assert snapshot(run) == before
