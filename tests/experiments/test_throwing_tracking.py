@@ -34,3 +34,37 @@ def test_tracking_counts_saturation_against_the_torque_limits(tmp_path, capsys):
         assert r["reference_excess"] == 0.0 and r["excess"] > 1.0
     assert "saturated steps per joint" in capsys.readouterr().out
     assert snapshot(run) == before
+
+
+def test_tracking_reads_the_omegas_of_an_eval_file(tmp_path):
+    """--omegas takes the targets and omegas of a gpreps-eval file (the task from
+    --experiment): the initial omega thrown at two targets gives the same throw twice
+    (the same saturated steps and excess; errors that differ by the targets' distance at most);
+    a RUN_DIR together with --omegas, or --omegas without --experiment, is refused."""
+    import csv
+
+    import pytest
+    import torch
+
+    from gpreps.tasks.throwing import ThrowingTask
+
+    omega = ThrowingTask().initial_omega().tolist()
+    path = tmp_path / "eval.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["target_x", "target_y", *(f"omega_{i}" for i in range(len(omega)))])
+        w.writerow([15.0, 4.0, *omega])
+        w.writerow([5.0, 0.0, *omega])
+    script = experiment("throwing_tracking")
+    args = ["--omegas", str(path), "--experiment", "throwing_more_pseudo_inputs"]
+    far, near = script.main([*args, "--all"])
+    assert far["target"] == [15.0, 4.0] and near["target"] == [5.0, 0.0]
+    assert far["saturated"] == near["saturated"] and far["excess"] == near["excess"]
+    assert far["reference_excess"] == 0.0
+    gap = float(torch.tensor([10.0, 4.0]).norm())
+    assert abs(far["error"] - near["error"]) <= gap + 1e-9
+    assert len(script.main(args)) == 1  # the far target alone
+    with pytest.raises(SystemExit):
+        script.main([str(tmp_path), *args])
+    with pytest.raises(SystemExit):
+        script.main(["--omegas", str(path)])
