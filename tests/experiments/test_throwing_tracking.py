@@ -1,5 +1,11 @@
 """experiments/throwing_tracking.py: reference and throw excess, saturated steps per target."""
 
+import csv
+
+import pytest
+import torch
+
+from gpreps.tasks.throwing import ThrowingTask
 from tests.experiments import experiment, snapshot, stopped_run
 
 
@@ -41,13 +47,6 @@ def test_tracking_reads_the_omegas_of_an_eval_file(tmp_path):
     --experiment): the initial omega thrown at two targets gives the same throw twice
     (the same saturated steps and excess; errors that differ by the targets' distance at most);
     a RUN_DIR together with --omegas, or --omegas without --experiment, is refused."""
-    import csv
-
-    import pytest
-    import torch
-
-    from gpreps.tasks.throwing import ThrowingTask
-
     omega = ThrowingTask().initial_omega().tolist()
     path = tmp_path / "eval.csv"
     with open(path, "w", newline="") as f:
@@ -59,7 +58,9 @@ def test_tracking_reads_the_omegas_of_an_eval_file(tmp_path):
     args = ["--omegas", str(path), "--experiment", "throwing_more_pseudo_inputs"]
     far, near = script.main([*args, "--all"])
     assert far["target"] == [15.0, 4.0] and near["target"] == [5.0, 0.0]
-    assert far["saturated"] == near["saturated"] and far["excess"] == near["excess"]
+    assert far["saturated"] == near["saturated"]
+    # one batch, two rows of the same arithmetic: equal up to round-off, whatever the kernels
+    assert far["excess"] == pytest.approx(near["excess"], rel=1e-9, abs=1e-12)
     assert far["reference_excess"] == 0.0
     gap = float(torch.tensor([10.0, 4.0]).norm())
     assert abs(far["error"] - near["error"]) <= gap + 1e-9
